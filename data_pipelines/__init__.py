@@ -1,0 +1,1 @@
+"""RLDS/TFDS data pipelines for Seer: read, standardize, window, augment, normalize, mix, convert."""

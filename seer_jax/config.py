@@ -1,0 +1,347 @@
+"""One config tree of frozen dataclasses, and the named presets.
+
+A `Config` holds `model`, `data`, `train` and `eval` parts. Presets are plain values built from two model
+shapes (`seer`, `seer_large`, plus small CPU shapes) and the benchmark recipes of the reference (its
+section 0). `override(cfg, ["train.lr=3e-4", "model.seq_len=7"])` changes fields by dotted path, and
+`to_dict`/`from_dict` round-trip a config through JSON, so a run can be reproduced from its saved file.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+# CLIP image statistics: the reference normalises every frame with them (not ImageNet's).
+CLIP_MEAN = (0.48145466, 0.4578275, 0.40821073)
+CLIP_STD = (0.26862954, 0.26130258, 0.27577711)
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Architecture. Names follow the paper: K history, Q latents, No [FRS] tokens per view, A chunk."""
+
+    hidden_dim: int = 384  # D
+    num_layers: int = 24
+    num_heads: int = 12
+    num_resampler_query: int = 6  # Q
+    num_obs_token_per_image: int = 9  # No, a perfect square
+    action_pred_steps: int = 3  # A
+    seq_len: int = 10  # K
+    image_size: int = 224
+    patch_size: int = 16
+    gripper_width: bool = False  # state 8-d (two finger positions) instead of 7-d (binary gripper)
+    dropout: float = 0.1
+    # Mask flags (reference section 1.2). Pretraining presets set them; fine-tuning and eval do not.
+    atten_goal: int = 0
+    atten_goal_state: bool = False
+    atten_only_obs: bool = False
+    attn_robot_proprio_state: bool = False
+    mask_l_obs_ratio: float = 0.0
+    # Vision encoder: MAE ViT (ViT-B/16 in the paper presets).
+    vit_width: int = 768
+    vit_depth: int = 12
+    vit_heads: int = 12
+    vit_mlp_ratio: int = 4
+    # Text encoder: CLIP ViT-B/32 text tower.
+    text_vocab_size: int = 49408
+    text_context: int = 77
+    text_width: int = 512
+    text_layers: int = 12
+    text_heads: int = 8
+    text_embed_dim: int = 512
+    # Perceiver resampler.
+    resampler_depth: int = 3
+    resampler_heads: int = 8
+    resampler_dim_head: int = 64
+    resampler_ff_mult: int = 4
+    # Foresight (image) decoder.
+    decoder_depth: int = 2
+    decoder_heads: int = 16
+    decoder_mlp_ratio: int = 4
+    # Numerics: the frozen MAE runs in `vision_dtype`; the rest computes in `compute_dtype`, params fp32.
+    vision_dtype: str = "bfloat16"
+    compute_dtype: str = "float32"
+    attention_impl: str = "xla"  # "xla" or "cudnn" (jax.nn.dot_product_attention implementation)
+
+    def __post_init__(self):
+        no = self.num_obs_token_per_image
+        if no and math.isqrt(no) ** 2 != no:
+            raise ValueError(f"num_obs_token_per_image={no} must be a perfect square (foresight grid)")
+        if self.image_size % self.patch_size:
+            raise ValueError(f"image_size {self.image_size} is not a multiple of patch_size {self.patch_size}")
+        if self.hidden_dim % self.num_heads:
+            raise ValueError(f"hidden_dim {self.hidden_dim} not divisible by num_heads {self.num_heads}")
+        if self.hidden_dim % self.decoder_heads:
+            raise ValueError(f"hidden_dim {self.hidden_dim} not divisible by decoder_heads {self.decoder_heads}")
+        if self.atten_goal >= self.seq_len:
+            raise ValueError(f"atten_goal {self.atten_goal} must be < seq_len {self.seq_len}")
+        if self.attention_impl not in ("xla", "cudnn"):
+            raise ValueError(f"attention_impl must be 'xla' or 'cudnn', got {self.attention_impl!r}")
+
+    @property
+    def state_dim(self) -> int:
+        return 8 if self.gripper_width else 7
+
+    @property
+    def num_patches(self) -> int:
+        return (self.image_size // self.patch_size) ** 2
+
+    @property
+    def patch_dim(self) -> int:
+        return 3 * self.patch_size**2
+
+    @property
+    def supervised_steps(self) -> int:
+        """K' = K - atten_goal: the timesteps that carry losses."""
+        return self.seq_len - self.atten_goal
+
+
+@dataclass(frozen=True)
+class DataConfig:
+    """What a training window holds and how frames are processed (owned by `data_pipelines`)."""
+
+    datasets: tuple[str, ...] = ()  # builder names or directories
+    data_dir: str | None = None
+    weights: tuple[float, ...] = ()  # mixture weights, one per dataset (empty: uniform over windows)
+    mixture: str | None = None  # a named mixture from data_pipelines.mixtures
+    window: int = 13  # frames loaded per sample (K + n for fine-tuning, K for LIBERO/DROID pretraining)
+    future_steps: int = 3  # n: foresight target is frame t + n
+    goal_offset: int = 4  # goal state at t + 4 for language-free pretraining
+    rgb_pad: int = 10  # random-shift pad, static view
+    gripper_pad: int = 4  # random-shift pad, wrist view
+    shift_mode: str = "per_frame"  # "per_frame" (reference) or "per_window"
+    crop_scale: float = 0.0  # optional Octo-style random resized crop (0 = off)
+    color_jitter: bool = False
+    normalization: str = "fixed"  # "fixed" (reference scaling), "mean_std", "q01_q99", "none"
+    pad_mask: bool = True  # mask window steps past the episode end (off reproduces the reference)
+    language: str = "instruction"  # "instruction", or a constant text such as "no lang"
+    skip_bad: bool = False  # skip bad episodes (counted, reported) instead of stopping
+    shuffle_buffer: int = 10_000
+    num_parallel_reads: int = 8
+    seed: int = 42
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    phase: str = "finetune"  # "pretrain" or "finetune"
+    lr: float = 1e-3
+    warmup_steps: int = 1000
+    total_steps: int = 20_000
+    batch_size: int = 512  # global, per optimizer step
+    grad_accum: int = 1
+    weight_decay: float = 1e-4
+    b1: float = 0.9
+    b2: float = 0.999
+    eps: float = 1e-8
+    grad_clip: float = 0.1
+    clip_per_microbatch: bool = False  # True reproduces the reference (clips each micro-batch)
+    precision: str = "bf16"  # "bf16" compute with fp32 master weights, or "fp32"
+    arm_weight: float = 1.0
+    gripper_weight: float = 0.01
+    image_weight: float = 0.1  # reference 0.1 on the view mean; the paper's alpha is 0.5
+    loss_action: bool = True
+    loss_image: bool = True
+    init_from: str | None = None  # a pretraining checkpoint for fine-tuning
+    reset_action_token: bool = False
+    reset_obs_token: bool = False
+    mesh_data: int = -1  # -1: all devices not used by fsdp
+    mesh_fsdp: int = 1
+    checkpoint_every: int = 1000
+    keep_last: int = 3
+    keep_every: int = 0  # also keep every M-th step (0 = off)
+    eval_every: int = 0
+    log_every: int = 10
+    seed: int = 42
+
+    def __post_init__(self):
+        if self.phase not in ("pretrain", "finetune"):
+            raise ValueError(f"phase must be 'pretrain' or 'finetune', got {self.phase!r}")
+        if self.precision not in ("bf16", "fp32"):
+            raise ValueError(f"precision must be 'bf16' or 'fp32', got {self.precision!r}")
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    suite: str = "playtable"  # "playtable", "libero", "calvin"
+    variant: str = "D"
+    chains: int = 1000
+    num_envs: int = 256
+    max_steps: int = 360  # per subtask (CALVIN) or per episode (LIBERO: 600)
+    temporal_ensembling: bool = False  # CALVIN: first action of the chunk; LIBERO/real: ensembling
+    ensembling_temp: float = 0.01
+
+
+@dataclass(frozen=True)
+class Config:
+    name: str = "seer"
+    model: ModelConfig = field(default_factory=ModelConfig)
+    data: DataConfig = field(default_factory=DataConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+
+
+# --------------------------------------------------------------------------------------------------
+# Model shapes.
+
+SEER = ModelConfig()
+SEER_LARGE = ModelConfig(hidden_dim=1024, num_heads=16, num_resampler_query=16, num_obs_token_per_image=16)
+# CPU shapes: every module is present, with small widths and images.
+TINY = ModelConfig(
+    hidden_dim=32, num_layers=2, num_heads=2, num_resampler_query=2, num_obs_token_per_image=4,
+    seq_len=4, image_size=32, patch_size=8, dropout=0.1,
+    vit_width=32, vit_depth=1, vit_heads=2, text_width=32, text_layers=1, text_heads=2, text_embed_dim=32,
+    resampler_depth=1, resampler_heads=2, resampler_dim_head=16, decoder_depth=1, decoder_heads=2,
+    vision_dtype="float32",
+)
+SMALL = ModelConfig(
+    hidden_dim=128, num_layers=4, num_heads=4, num_resampler_query=4, num_obs_token_per_image=4,
+    seq_len=6, image_size=64, patch_size=16,
+    vit_width=128, vit_depth=2, vit_heads=4, text_width=64, text_layers=2, text_heads=2, text_embed_dim=64,
+    resampler_depth=2, resampler_heads=4, resampler_dim_head=32, decoder_depth=1, decoder_heads=4,
+    vision_dtype="float32",
+)
+
+PRETRAIN_FLAGS = dict(atten_goal=4, atten_goal_state=True, atten_only_obs=True)
+
+
+def _ft(lr=1e-3, batch=512, warmup=1000, total=20_000, **kw) -> TrainConfig:
+    return TrainConfig(phase="finetune", lr=lr, batch_size=batch, warmup_steps=warmup, total_steps=total, **kw)
+
+
+def _pt(lr=1e-4, batch=640, warmup=1500, total=30_000, **kw) -> TrainConfig:
+    return TrainConfig(phase="pretrain", lr=lr, batch_size=batch, warmup_steps=warmup, total_steps=total, **kw)
+
+
+def _presets() -> dict[str, Config]:
+    calvin_data = DataConfig(datasets=("calvin",), window=13)
+    libero_data = DataConfig(datasets=("libero_10",), window=10)
+    p: dict[str, Config] = {}
+    p["seer"] = Config("seer", SEER, calvin_data, _ft())
+    p["seer_large"] = Config("seer_large", SEER_LARGE, calvin_data, _ft())
+    # CALVIN ABC-D (reference section 0). Step counts: 20 epochs of the nominal batch count.
+    p["calvin_pretrain"] = Config(
+        "calvin_pretrain", replace(SEER, seq_len=14, **PRETRAIN_FLAGS),
+        DataConfig(datasets=("calvin",), window=17, language="no lang"),
+        _pt(batch=640, warmup=1523, total=20 * 1523))
+    p["calvin_finetune"] = Config(
+        "calvin_finetune", SEER, calvin_data,
+        _ft(batch=512, warmup=1000, total=20_000, reset_action_token=True, reset_obs_token=True))
+    p["calvin_scratch"] = Config("calvin_scratch", SEER, calvin_data, _ft(batch=512))
+    p["calvin_large_pretrain"] = Config(
+        "calvin_large_pretrain", replace(SEER_LARGE, seq_len=14, attn_robot_proprio_state=True, **PRETRAIN_FLAGS),
+        DataConfig(datasets=("calvin",), window=17, language="no lang"), _pt(batch=512))
+    p["calvin_large_finetune"] = Config("calvin_large_finetune", SEER_LARGE, calvin_data, _ft(batch=512))
+    # LIBERO-LONG: pretrain on LIBERO-90, fine-tune on LIBERO-10.
+    libero_model = replace(SEER, seq_len=7, gripper_width=True)
+    p["libero_pretrain"] = Config(
+        "libero_pretrain", replace(libero_model, seq_len=11, mask_l_obs_ratio=0.5, **PRETRAIN_FLAGS),
+        DataConfig(datasets=("libero_90",), window=11), _pt(batch=640, grad_accum=8))
+    p["libero_finetune"] = Config(
+        "libero_finetune", libero_model, libero_data,
+        _ft(batch=512, grad_accum=4, reset_action_token=True, reset_obs_token=True),
+        EvalConfig(suite="libero", max_steps=600, temporal_ensembling=True))
+    p["libero_scratch"] = Config(
+        "libero_scratch", libero_model, libero_data, _ft(batch=512, grad_accum=4),
+        EvalConfig(suite="libero", max_steps=600, temporal_ensembling=True))
+    # Real-robot pretraining on DROID and on an OXE mixture, and real fine-tuning.
+    real_pt_model = replace(SEER, seq_len=11, **PRETRAIN_FLAGS)
+    p["droid_pretrain"] = Config(
+        "droid_pretrain", real_pt_model, DataConfig(datasets=("droid",), window=11),
+        _pt(batch=2048, grad_accum=2, warmup=3 * 11_300, total=20 * 11_300))
+    p["oxe_pretrain"] = Config(
+        "oxe_pretrain", real_pt_model, DataConfig(mixture="droid_oxe_magic", window=11),
+        _pt(batch=2048, grad_accum=2))
+    p["real_finetune"] = Config(
+        "real_finetune", replace(SEER, seq_len=7), DataConfig(window=10),
+        _ft(batch=512, grad_accum=4, reset_action_token=True, reset_obs_token=True),
+        EvalConfig(suite="real", temporal_ensembling=True))
+    # CPU shapes for tests and the demo.
+    p["tiny"] = Config("tiny", TINY, DataConfig(window=TINY.seq_len + 3, rgb_pad=2, gripper_pad=1),
+                       _ft(lr=1e-3, batch=8, warmup=10, total=200, grad_clip=1.0))
+    p["tiny_pretrain"] = Config(
+        "tiny_pretrain", replace(TINY, seq_len=6, atten_goal=2, atten_goal_state=True, atten_only_obs=True),
+        DataConfig(window=6, goal_offset=2, rgb_pad=2, gripper_pad=1),
+        _pt(lr=1e-3, batch=8, warmup=10, total=200, grad_clip=1.0))
+    p["small"] = Config("small", SMALL, DataConfig(window=SMALL.seq_len + 3, rgb_pad=4, gripper_pad=2),
+                        _ft(lr=1e-3, batch=32, warmup=50, total=1500, grad_clip=1.0))
+    return p
+
+
+PRESETS: dict[str, Config] = _presets()
+
+
+def get_preset(name: str) -> Config:
+    try:
+        return PRESETS[name]
+    except KeyError:
+        raise KeyError(f"unknown preset {name!r}; known presets: {', '.join(sorted(PRESETS))}") from None
+
+
+def _coerce(value: str, current: Any, where: str) -> Any:
+    if isinstance(current, bool):
+        if value.lower() in ("1", "true", "yes", "on"):
+            return True
+        if value.lower() in ("0", "false", "no", "off"):
+            return False
+        raise ValueError(f"{where}: expected a boolean, got {value!r}")
+    if isinstance(current, tuple):
+        return tuple(_coerce(v, current[0], where) if current else v for v in value.split(",") if v)
+    if current is None:
+        return None if value.lower() == "none" else value
+    try:
+        return type(current)(value)
+    except ValueError:
+        raise ValueError(f"{where}: expected {type(current).__name__}, got {value!r}") from None
+
+
+def override(cfg: Config, assignments: list[str]) -> Config:
+    """Apply `section.field=value` assignments (e.g. `train.lr=3e-4`)."""
+    for a in assignments:
+        if "=" not in a or "." not in a.split("=", 1)[0]:
+            raise ValueError(f"override {a!r} must look like section.field=value")
+        path, value = a.split("=", 1)
+        section, key = path.split(".", 1)
+        part = getattr(cfg, section, None)
+        if not dataclasses.is_dataclass(part):
+            raise ValueError(f"override {a!r}: unknown section {section!r} (model, data, train, eval)")
+        names = {f.name for f in dataclasses.fields(part)}
+        if key not in names:
+            raise ValueError(f"override {a!r}: {section} has no field {key!r}; fields: {', '.join(sorted(names))}")
+        new_part = replace(part, **{key: _coerce(value, getattr(part, key), path)})
+        cfg = replace(cfg, **{section: new_part})
+    return cfg
+
+
+def to_dict(cfg: Config) -> dict:
+    return dataclasses.asdict(cfg)
+
+
+def from_dict(d: dict) -> Config:
+    def build(cls, values):
+        known = {f.name: f for f in dataclasses.fields(cls)}
+        unknown = set(values) - set(known)
+        if unknown:
+            raise ValueError(f"{cls.__name__}: unknown keys {sorted(unknown)}")
+        kw = {}
+        for k, v in values.items():
+            kw[k] = tuple(v) if isinstance(v, list) else v
+        return cls(**kw)
+
+    return Config(
+        name=d.get("name", "custom"),
+        model=build(ModelConfig, d.get("model", {})),
+        data=build(DataConfig, d.get("data", {})),
+        train=build(TrainConfig, d.get("train", {})),
+        eval=build(EvalConfig, d.get("eval", {})),
+    )
+
+
+def to_json(cfg: Config) -> str:
+    return json.dumps(to_dict(cfg), indent=2, sort_keys=True)
+
+
+def from_json(text: str) -> Config:
+    return from_dict(json.loads(text))
