@@ -1,0 +1,1 @@
+"""Training: optimizer, train state and step, the loop, checkpoints (`seer_jax.train.checkpoint`)."""
