@@ -63,21 +63,36 @@ class Seer(nn.Module):
                                                   c.decoder_mlp_ratio, impl, cdt)
 
     # ---- per-frame and per-sample encoders ------------------------------------------------------------
-    def encode_images(self, images):
-        """images (B, K, 2, H, W, 3) -> group-A image tokens (B, K, 2Q + 2, D): primary Q, wrist Q, CLS p, CLS w."""
+    def vision_features(self, images):
+        """images (B, K, 2, H, W, 3) -> frozen MAE features (B, K, 2, 1 + P, width): [CLS] then patches."""
         b, k, views, h, w, ch = images.shape
         c = self.cfg
         if views != 2 or h != c.image_size or w != c.image_size or ch != 3:
             raise ValueError(f"images must be (B, K, 2, {c.image_size}, {c.image_size}, 3), got {images.shape}")
-        feats = self.vision_encoder(images.reshape(b * k * 2, h, w, ch)).astype(jnp.float32)
-        latents = self.perceiver_resampler(feats[:, 1:]).astype(jnp.float32).reshape(b, k, 2, -1, feats.shape[-1])
-        cls = feats[:, 0].reshape(b, k, 2, -1)
+        feats = self.vision_encoder(images.reshape(b * k * 2, h, w, ch))
+        return feats.reshape(b, k, 2, *feats.shape[1:])
+
+    def encode_vision_features(self, feats):
+        """MAE features (B, K, 2, 1 + P, width) -> group-A image tokens (B, K, 2Q + 2, D):
+        primary Q latents, wrist Q latents, primary [CLS], wrist [CLS]."""
+        b, k, views, n, width = feats.shape
+        c = self.cfg
+        if views != 2 or n != 1 + c.num_patches or width != c.vit_width:
+            raise ValueError(f"vision features must be (B, K, 2, {1 + c.num_patches}, {c.vit_width}), got {feats.shape}")
+        feats = feats.astype(jnp.float32)
+        latents = self.perceiver_resampler(feats[:, :, :, 1:].reshape(b * k * 2, n - 1, width))
+        latents = latents.astype(jnp.float32).reshape(b, k, 2, -1, width)
+        cls = feats[:, :, :, 0]
         return jnp.concatenate([
             self.image_primary_projector(latents[:, :, 0]),
             self.image_wrist_projector(latents[:, :, 1]),
             self.cls_token_primary_projector(cls[:, :, 0])[:, :, None],
             self.cls_token_wrist_projector(cls[:, :, 1])[:, :, None],
         ], axis=2)
+
+    def encode_images(self, images):
+        """images (B, K, 2, H, W, 3) -> group-A image tokens (B, K, 2Q + 2, D)."""
+        return self.encode_vision_features(self.vision_features(images))
 
     def encode_text(self, text_tokens=None, text_features=None):
         """Token ids (B, 77) or CLIP features (B, 512) -> the [LANG] token (B, D)."""
@@ -121,11 +136,18 @@ class Seer(nn.Module):
         return out
 
     def __call__(self, images, state, text_tokens=None, text_features=None, mask=None,
-                 deterministic: bool = True, foresight: bool = True):
-        if state.shape[:2] != images.shape[:2]:
-            raise ValueError(f"state {state.shape} and images {images.shape} disagree on (B, K)")
+                 deterministic: bool = True, foresight: bool = True, vision_features=None):
+        """Pixels `images`, or precomputed MAE `vision_features` (frozen-feature mode) with `images=None`."""
+        if (images is None) == (vision_features is None):
+            raise ValueError("pass exactly one of images (B, K, 2, H, W, 3) and vision_features (B, K, 2, 1+P, width)")
+        frames = images if images is not None else vision_features
+        if state.shape[:2] != frames.shape[:2]:
+            raise ValueError(f"state {state.shape} and images {frames.shape} disagree on (B, K)")
         lang = self.encode_text(text_tokens, text_features)
-        return self.predict(lang, self.encode_state(state), self.encode_images(images), mask, deterministic, foresight)
+        if vision_features is None:
+            vision_features = self.vision_features(images)
+        image_tokens = self.encode_vision_features(vision_features)
+        return self.predict(lang, self.encode_state(state), image_tokens, mask, deterministic, foresight)
 
 
 def _dummy_inputs(cfg: ModelConfig):

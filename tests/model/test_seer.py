@@ -156,3 +156,17 @@ def test_jit_forward_and_loss_cpu_preset_batch_8():
 
 def test_jit_forward_and_loss_seer_batch_1():
     _forward_and_loss("seer", 1)
+
+
+def test_frozen_feature_path_equals_pixel_path(tiny):
+    cfg, params = tiny
+    images, state, tokens = _inputs(cfg, 2)
+    model = Seer(cfg)
+    feats = jax.jit(lambda p, i: model.apply({"params": p}, i, method=Seer.vision_features))(params, images)
+    assert feats.shape == (2, cfg.seq_len, 2, 1 + cfg.num_patches, cfg.vit_width)
+    apply = jax.jit(model.apply)
+    a = apply({"params": params}, images, state, text_tokens=tokens)
+    b = apply({"params": params}, None, state, text_tokens=tokens, vision_features=feats)
+    np.testing.assert_allclose(np.asarray(a["arm"]), np.asarray(b["arm"]), atol=1e-6)
+    with pytest.raises(ValueError, match="vision features must be"):
+        model.apply({"params": params}, None, state, text_tokens=tokens, vision_features=feats[..., :8])
