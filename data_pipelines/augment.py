@@ -1,0 +1,116 @@
+"""Frame augmentation: the reference's random shift, and optional Octo-style crop and colour jitter.
+
+Random shift (DrQ-style, reference section 4): each view is replicate-padded by `pad` pixels (10 static,
+4 wrist) and an S x S crop is taken at offsets (oy, ox) drawn from {1, ..., 2 pad} (the reference's range:
+shifts of -(pad-1) .. +pad pixels). `per_frame` draws an offset for every frame of every window (the
+reference); `per_window` draws one per window and view. Crop and jitter follow the same mode.
+
+Random resized crop (DataConfig.crop_scale > 0): a box of area fraction U(crop_scale, 1) and aspect ratio
+U(0.9, 1.1), bilinearly resized back to S x S. Colour jitter (DataConfig.color_jitter): brightness +-0.1,
+contrast x U(0.9, 1.1), saturation x U(0.9, 1.1), hue rotated by +-0.05 of a turn (a rotation in YIQ
+space), the ranges of Octo's example config, applied in that order on [0, 1] pixels.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+SHIFT_MODES = ("per_frame", "per_window")
+
+
+def pad_edge(images: np.ndarray, pad: int) -> np.ndarray:
+    """(T, H, W, 3) -> (T, H + 2 pad, W + 2 pad, 3), replicating the edge pixels."""
+    if pad == 0:
+        return images
+    return np.pad(images, ((0, 0), (pad, pad), (pad, pad), (0, 0)), mode="edge")
+
+
+@dataclass(frozen=True)
+class AugmentSpec:
+    pads: tuple[int, int]  # (static, wrist)
+    shift_mode: str = "per_frame"
+    crop_scale: float = 0.0
+    color_jitter: bool = False
+    enabled: bool = True  # False: centre crops (offset = pad), no crop/jitter (evaluation-like frames)
+
+    def __post_init__(self):
+        if self.shift_mode not in SHIFT_MODES:
+            raise ValueError(f"shift_mode {self.shift_mode!r} is not one of {SHIFT_MODES}")
+        if not 0.0 <= self.crop_scale < 1.0 + 1e-9:
+            raise ValueError(f"crop_scale {self.crop_scale} must be in [0, 1] (0 = off)")
+        if min(self.pads) < 0:
+            raise ValueError(f"pads {self.pads} must be >= 0")
+
+
+@dataclass
+class AugmentDraw:
+    """Every random number one batch's augmentation uses, drawn up front (so threads stay deterministic)."""
+
+    offsets: np.ndarray  # (B, L, 2 views, 2) int: top-left corner in the padded frame
+    crop_boxes: np.ndarray | None  # (B, L, 2, 4) normalised [y1, x1, y2, x2]
+    jitter: np.ndarray | None  # (B, L, 2, 4): brightness delta, contrast, saturation, hue (turns)
+
+
+def draw(rng: np.random.Generator, spec: AugmentSpec, batch: int, length: int) -> AugmentDraw:
+    per = length if spec.shift_mode == "per_frame" else 1
+    shape = (batch, per, 2)
+    offsets = np.empty(shape + (2,), np.int64)
+    for v, pad in enumerate(spec.pads):
+        if spec.enabled and pad > 0:
+            offsets[:, :, v] = rng.integers(1, 2 * pad + 1, size=(batch, per, 2))
+        else:
+            offsets[:, :, v] = pad
+    boxes = jitter = None
+    if spec.enabled and spec.crop_scale > 0:
+        area = rng.uniform(spec.crop_scale, 1.0, shape)
+        ratio = np.exp(rng.uniform(np.log(0.9), np.log(1.1), shape))
+        h = np.minimum(np.sqrt(area / ratio), 1.0)
+        w = np.minimum(np.sqrt(area * ratio), 1.0)
+        y1 = rng.uniform(0.0, 1.0, shape) * (1.0 - h)
+        x1 = rng.uniform(0.0, 1.0, shape) * (1.0 - w)
+        boxes = np.stack([y1, x1, y1 + h, x1 + w], axis=-1).astype(np.float32)
+    if spec.enabled and spec.color_jitter:
+        jitter = np.stack([rng.uniform(-0.1, 0.1, shape), rng.uniform(0.9, 1.1, shape),
+                           rng.uniform(0.9, 1.1, shape), rng.uniform(-0.05, 0.05, shape)], axis=-1)
+    d = AugmentDraw(offsets, boxes, jitter)
+    if per != length:  # per window: broadcast over the frames
+        d.offsets = np.repeat(d.offsets, length, axis=1)
+        d.crop_boxes = None if boxes is None else np.repeat(boxes, length, axis=1)
+        d.jitter = None if jitter is None else np.repeat(jitter, length, axis=1)
+    return d
+
+
+def resized_crop(frames: np.ndarray, boxes: np.ndarray) -> np.ndarray:
+    """(N, S, S, 3) uint8 and (N, 4) boxes -> (N, S, S, 3) uint8, bilinear (TensorFlow's crop_and_resize)."""
+    from data_pipelines.tf_setup import tf
+
+    s = frames.shape[1:3]
+    out = tf.image.crop_and_resize(tf.convert_to_tensor(frames, tf.float32), boxes,
+                                   tf.range(frames.shape[0]), s, method="bilinear")
+    return np.clip(np.rint(out.numpy()), 0, 255).astype(np.uint8)
+
+
+_YIQ = np.array([[0.299, 0.587, 0.114], [0.596, -0.274, -0.322], [0.211, -0.523, 0.312]], np.float32)
+_RGB = np.linalg.inv(_YIQ).astype(np.float32)
+_GRAY = np.array([0.299, 0.587, 0.114], np.float32)
+
+
+def jitter_colors(frames: np.ndarray, params: np.ndarray) -> np.ndarray:
+    """(N, S, S, 3) uint8 and (N, 4) [brightness, contrast, saturation, hue] -> uint8."""
+    x = frames.astype(np.float32) / 255.0
+    b, c, s = (params[:, i].astype(np.float32)[:, None, None, None] for i in range(3))
+    x = x + b
+    mean = x.mean(axis=(1, 2), keepdims=True)
+    x = (x - mean) * c + mean
+    gray = (x @ _GRAY)[..., None]
+    x = gray + (x - gray) * s
+    theta = 2.0 * np.pi * params[:, 3].astype(np.float32)
+    cos, sin = np.cos(theta), np.sin(theta)
+    rot = np.zeros((len(params), 3, 3), np.float32)
+    rot[:, 0, 0] = 1.0
+    rot[:, 1, 1], rot[:, 1, 2], rot[:, 2, 1], rot[:, 2, 2] = cos, -sin, sin, cos
+    m = _RGB[None] @ rot @ _YIQ[None]  # (N, 3, 3) acting on column vectors
+    x = np.einsum("nhwc,ndc->nhwd", x, m)
+    return np.clip(np.rint(x * 255.0), 0, 255).astype(np.uint8)

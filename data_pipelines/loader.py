@@ -1,0 +1,369 @@
+"""The batch iterator the train loop consumes: mixture -> windows -> augmented frames -> normalised chunks.
+
+    it = make_iterator(config, split="train", batch_size=512, process_index=0, process_count=1, seed=42)
+    batch = next(it); saved = it.state(); ...; it.restore(saved)   # the same batches follow
+
+Each yielded batch (this host's share of the global batch, B = batch_size / process_count):
+  frames       uint8 (B, L, 2, S, S, 3)  L = DataConfig.window frames, view 0 static, view 1 wrist; resized
+                                         CLIP-style and random-shift augmented (padded frames repeat the last)
+  frame_mask   bool (B, L)               true where the frame is real data
+  state        float32 (B, L, 7 | 8)     xyz, Euler xyz, gripper +1 open / -1 closed; with gripper_width the
+                                         two finger positions replace the gripper value (8-d)
+  actions      float32 (B, K', A, 7)     chunk j of step t = action[t + j]; arm normalised per
+                                         DataConfig.normalization, gripper target 1 = open / 0 = close
+  action_mask  bool (B, K', A)           false where action t + j lies past the episode end
+  instruction  str array (B,)            one of the window's distinct non-empty instructions ("" if none),
+                                         or the constant DataConfig.language text
+K' = seq_len - atten_goal, A = action_pred_steps. `metadata` (JSON-able) holds, per dataset, the
+standardize conventions, the normaliser and the stats: save it with checkpoints.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+import os
+import queue
+import threading
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+
+from data_pipelines import augment as aug
+from data_pipelines import stats as stats_lib
+from data_pipelines.errors import DataError
+from data_pipelines.mixtures import get_mixture, mixture_probabilities
+from data_pipelines.normalize import Normalizer
+from data_pipelines.pool import WindowPool
+from data_pipelines.windows import WindowSpec, action_chunks, frame_indices, window_instructions
+
+STATE_FORMAT = "seer-jax/loader-state/1"
+
+
+def check_window(config) -> WindowSpec:
+    """The window spec of a Config, checked against what the model and losses read."""
+    m, d = config.model, config.data
+    length, kp, n = d.window, m.supervised_steps, d.future_steps
+    if length < m.seq_len:
+        raise ValueError(f"data.window={length} is shorter than model.seq_len={m.seq_len} (the model reads K frames)")
+    if length < kp + n:
+        raise ValueError(f"data.window={length} < K' + n = {kp} + {n}: foresight targets t + n would leave the window")
+    if m.atten_goal_state and length < kp + d.goal_offset:
+        raise ValueError(f"data.window={length} < K' + goal_offset = {kp} + {d.goal_offset}: goal states would "
+                         f"leave the window")
+    return WindowSpec(length=length, supervised=kp, chunk=m.action_pred_steps, pad_mask=d.pad_mask)
+
+
+class SeerIterator:
+    """Batches from one or more sources; `state()`/`restore()` make the order resumable."""
+
+    def __init__(self, sources: list, weights: list[float], config, batch_size: int, seed: int,
+                 stats: list[dict | None], num_workers: int | None = None, prefetch: int = 2,
+                 augment: bool = True, process_index: int = 0, process_count: int = 1):
+        d, m = config.data, config.model
+        self.config, self.sources, self.batch_size, self.seed = config, sources, batch_size, seed
+        self.process_index, self.process_count = process_index, process_count
+        self.window = check_window(config)
+        self.size = m.image_size
+        self.gripper_width = m.gripper_width
+        self.language = d.language
+        self.augment = aug.AugmentSpec(pads=(d.rgb_pad, d.gripper_pad), shift_mode=d.shift_mode,
+                                       crop_scale=d.crop_scale, color_jitter=d.color_jitter, enabled=augment)
+        sizes = [s["num_transitions"] if s else len(src) for s, src in zip(stats, sources)]
+        self.probs = np.asarray(mixture_probabilities(weights, sizes) if len(sources) > 1 else [1.0])
+        self.weights = weights
+        self.normalizers = [Normalizer(d.normalization, src.spec.fixed_scale, s.get("action") if s else None)
+                            for src, s in zip(sources, stats)]
+        self.stats = stats
+        self.pools = [WindowPool(src, self.window, math.ceil(d.shuffle_buffer * p), seed * 1009 + i)
+                      for i, (src, p) in enumerate(zip(sources, self.probs))]
+        self.num_workers = num_workers or os.cpu_count() or 1
+        self._executor = ThreadPoolExecutor(self.num_workers, thread_name_prefix="seer-batch")
+        self._mix_rng = np.random.default_rng([seed, process_index, 2])
+        self._batch_index = 0
+        self._prefetch = max(1, prefetch)
+        self._state = self._snapshot()
+        self._thread = None
+        self._start()
+
+    # ------------------------------------------------------------------------------------ metadata
+    @property
+    def metadata(self) -> dict:
+        """JSON-able: datasets, conventions, normalisers and stats (save this inside checkpoints)."""
+        return {
+            "datasets": [{"name": src.name, "builder_dir": src.builder_dir, "split": src.split,
+                          "weight": float(w), "probability": float(p), "spec": src.spec.metadata(),
+                          "normalization": n.metadata(), "stats": s}
+                         for src, w, p, n, s in zip(self.sources, self.weights, self.probs, self.normalizers,
+                                                    self.stats)],
+            "window": {"length": self.window.length, "supervised": self.window.supervised,
+                       "chunk": self.window.chunk, "pad_mask": self.window.pad_mask},
+            "image_size": self.size, "gripper_width": self.gripper_width, "language": self.language,
+            "batch_size_per_process": self.batch_size, "process_count": self.process_count,
+        }
+
+    def counts(self) -> list[dict]:
+        """Per dataset: episodes read, windows drawn, filtered (by reason) and skipped bad episodes."""
+        return [{"dataset": src.name, **copy.deepcopy(p.counts)} for src, p in zip(self.sources, self.pools)]
+
+    # ------------------------------------------------------------------------------------ batches
+    def _draw_windows(self):
+        choice = self._mix_rng.choice(len(self.pools), size=self.batch_size, p=self.probs)
+        return [(int(c), *self.pools[c].draw()) for c in choice]
+
+    def _fill(self, out: dict, b: int, ds: int, traj, start: int, draw: aug.AugmentDraw, lang_u: float) -> None:
+        L, S, t = self.window.length, self.size, len(traj)
+        idx, real = frame_indices(start, t, L)
+        out["frame_mask"][b] = real
+        frames = out["frames"][b]
+        for v, images in enumerate((traj.primary, traj.wrist)):
+            if images is None:
+                frames[:, v] = 0
+                continue
+            for i in range(L):
+                oy, ox = draw.offsets[b, i, v]
+                frames[i, v] = images[idx[i], oy:oy + S, ox:ox + S]
+        if draw.crop_boxes is not None:
+            flat = frames.reshape(-1, S, S, 3)
+            flat[:] = aug.resized_crop(flat, draw.crop_boxes[b].reshape(-1, 4))
+        if draw.jitter is not None:
+            flat = frames.reshape(-1, S, S, 3)
+            flat[:] = aug.jitter_colors(flat, draw.jitter[b].reshape(-1, 4))
+        state = traj.state[idx]
+        if self.gripper_width:
+            if traj.fingers is None:
+                raise traj.error("fingers", "model.gripper_width needs two finger positions; this dataset's "
+                                            "standardize function gives none")
+            state = np.concatenate([state[:, :6], traj.fingers[idx]], axis=-1)
+        out["state"][b] = state
+        chunks, mask = action_chunks(traj.action, start, self.window)
+        acts = self.normalizers[ds](chunks)
+        acts[~mask, :6] = 0.0
+        out["actions"][b], out["action_mask"][b] = acts, mask
+        if self.language == "instruction":
+            options = window_instructions(traj.language, start, L)
+            out["instruction"][b] = options[min(int(lang_u * len(options)), len(options) - 1)] if options else ""
+        else:
+            out["instruction"][b] = self.language
+
+    def _build(self) -> dict:
+        B, L, S, w = self.batch_size, self.window.length, self.size, self.window
+        windows = self._draw_windows()
+        rng = np.random.default_rng([self.seed, self.process_index, self._batch_index, 3])
+        draw = aug.draw(rng, self.augment, B, L)
+        lang_u = rng.random(B)
+        out = {
+            "frames": np.empty((B, L, 2, S, S, 3), np.uint8),
+            "frame_mask": np.empty((B, L), bool),
+            "state": np.empty((B, L, 8 if self.gripper_width else 7), np.float32),
+            "actions": np.empty((B, w.supervised, w.chunk, 7), np.float32),
+            "action_mask": np.empty((B, w.supervised, w.chunk), bool),
+            "instruction": np.empty((B,), object),
+        }
+        chunk = max(1, math.ceil(B / self.num_workers))
+
+        def work(lo):
+            for b in range(lo, min(lo + chunk, B)):
+                ds, traj, start = windows[b]
+                self._fill(out, b, ds, traj, start, draw, float(lang_u[b]))
+
+        for f in [self._executor.submit(work, lo) for lo in range(0, B, chunk)]:
+            f.result()
+        out["instruction"] = out["instruction"].astype(str)
+        self._batch_index += 1
+        return out
+
+    # ------------------------------------------------------------------------------------ state
+    def _fingerprint(self) -> dict:
+        return {"datasets": [f"{s.name}:{s.builder_dir}:{s.split}" for s in self.sources],
+                "batch_size": self.batch_size, "seed": self.seed, "window": self.window.length,
+                "process_index": self.process_index, "process_count": self.process_count}
+
+    def _snapshot(self) -> dict:
+        return json.loads(json.dumps({
+            "format": STATE_FORMAT, "fingerprint": self._fingerprint(), "batch_index": self._batch_index,
+            "mixture_rng": self._mix_rng.bit_generator.state, "pools": [p.state() for p in self.pools]}))
+
+    def state(self) -> dict:
+        """JSON-able position after the last batch returned by `next` (save it with checkpoints)."""
+        return copy.deepcopy(self._state)
+
+    def restore(self, state: dict) -> None:
+        if state.get("format") != STATE_FORMAT:
+            raise ValueError(f"not a loader state (format {state.get('format')!r}, expected {STATE_FORMAT!r})")
+        mine = self._fingerprint()
+        if state["fingerprint"] != mine:
+            raise ValueError(f"loader state was saved for {state['fingerprint']}, this iterator is {mine}")
+        self._stop()
+        self._batch_index = int(state["batch_index"])
+        self._mix_rng.bit_generator.state = state["mixture_rng"]
+        for pool, s in zip(self.pools, state["pools"]):
+            pool.restore(s)
+        self._state = copy.deepcopy(state)
+        self._start()
+
+    # ------------------------------------------------------------------------------------ threading
+    def _start(self) -> None:
+        self._queue: queue.Queue = queue.Queue(self._prefetch)
+        self._stopping = threading.Event()
+
+        def produce():
+            while not self._stopping.is_set():
+                try:
+                    item = (self._build(), self._snapshot())
+                except BaseException as e:  # noqa: BLE001 - handed to the consumer, which re-raises it
+                    item = e
+                while not self._stopping.is_set():
+                    try:
+                        self._queue.put(item, timeout=0.1)
+                        break
+                    except queue.Full:
+                        continue
+                if isinstance(item, BaseException):
+                    return
+
+        self._thread = threading.Thread(target=produce, name="seer-loader", daemon=True)
+        self._thread.start()
+
+    def _stop(self) -> None:
+        if self._thread is None:
+            return
+        self._stopping.set()
+        while self._thread.is_alive():
+            try:
+                self._queue.get(timeout=0.1)
+            except queue.Empty:
+                pass
+        self._thread = None
+
+    def close(self) -> None:
+        self._stop()
+        self._executor.shutdown(wait=True)
+
+    def __iter__(self):
+        return self
+
+    def __next__(self) -> dict:
+        item = self._queue.get()
+        if isinstance(item, BaseException):
+            raise item
+        batch, self._state = item
+        return batch
+
+    def __del__(self):
+        try:
+            self._stopping.set()
+        except AttributeError:
+            pass
+
+
+# ---------------------------------------------------------------------------------------- entry points
+def _entries(config) -> list[tuple[str, float]]:
+    d = config.data
+    if d.mixture and d.datasets:
+        raise ValueError("set either data.mixture or data.datasets, not both")
+    if d.mixture:
+        return list(get_mixture(d.mixture))
+    if not d.datasets:
+        raise ValueError("no data: set data.datasets (builder names or directories) or data.mixture")
+    weights = list(d.weights) if d.weights else [1.0] * len(d.datasets)
+    if len(weights) != len(d.datasets):
+        raise ValueError(f"data.weights has {len(weights)} values for {len(d.datasets)} datasets")
+    return list(zip(d.datasets, weights))
+
+
+def _process(process_index, process_count) -> tuple[int, int]:
+    if process_index is None or process_count is None:
+        import jax
+
+        process_index = jax.process_index() if process_index is None else process_index
+        process_count = jax.process_count() if process_count is None else process_count
+    if not 0 <= process_index < process_count:
+        raise ValueError(f"process_index {process_index} is not in [0, {process_count})")
+    return process_index, process_count
+
+
+def _per_host(config, batch_size, process_count) -> int:
+    if batch_size is None:
+        batch_size = config.train.batch_size // max(1, config.train.grad_accum)
+    if batch_size % process_count:
+        raise ValueError(f"global batch {batch_size} is not divisible by {process_count} processes")
+    return batch_size // process_count
+
+
+def needs_stats(config, num_sources: int) -> bool:
+    return config.data.normalization in ("mean_std", "q01_q99") or num_sources > 1
+
+
+def load_stats(source, required: bool, progress: bool = True) -> dict | None:
+    """The stats of a TFDS source from beside the data (or the cache); computed and saved when missing
+    and `required`."""
+    from data_pipelines.source_tfds import TfdsSource
+
+    path = stats_lib.find(source.builder_dir, source.spec.name, source.split)
+    if path:
+        return stats_lib.load(path)
+    if not required:
+        return None
+    raw = TfdsSource(f"{source.builder_dir}@{source.spec.name}", split=source.split, images=False,
+                     skip_bad=source.skip_bad)
+    stats = stats_lib.compute(raw, progress=progress)
+    stats_lib.save(stats, stats_lib.default_path(source.builder_dir, source.spec.name, source.split))
+    return stats
+
+
+def make_iterator(config, split: str = "train", batch_size: int | None = None, process_index: int | None = None,
+                  process_count: int | None = None, seed: int | None = None, *, num_workers: int | None = None,
+                  prefetch: int = 2, augment: bool = True, stats: list[dict] | None = None) -> SeerIterator:
+    """Batches for `config` (its data.datasets or data.mixture) from TFDS datasets.
+
+    batch_size is the global batch per yielded step (default train.batch_size // train.grad_accum); each
+    process gets batch_size / process_count windows from its own share of the episodes. process_index and
+    process_count default to jax.process_index() / jax.process_count(); seed to data.seed. `stats`
+    (one dict per dataset, e.g. from a checkpoint) replaces the files beside the data.
+    """
+    from data_pipelines.source_tfds import TfdsSource
+
+    d = config.data
+    pi, pc = _process(process_index, process_count)
+    entries = _entries(config)
+    sources = [TfdsSource(name, d.data_dir, split, config.model.image_size, (d.rgb_pad, d.gripper_pad),
+                          num_workers=num_workers, num_parallel_reads=d.num_parallel_reads, skip_bad=d.skip_bad,
+                          process_index=pi, process_count=pc) for name, _ in entries]
+    if stats is None:
+        required = needs_stats(config, len(sources))
+        stats = [load_stats(s, required) for s in sources]
+    elif len(stats) != len(sources):
+        raise ValueError(f"{len(stats)} stats dicts for {len(sources)} datasets")
+    return SeerIterator(sources, [w for _, w in entries], config, _per_host(config, batch_size, pc),
+                        d.seed if seed is None else seed, stats, num_workers, prefetch, augment, pi, pc)
+
+
+def from_directory(path: str, config, data_dir: str | None = None, **kwargs) -> SeerIterator:
+    """`make_iterator` on one dataset: a builder directory, a dataset directory or a name under data_dir
+    ("...@spec" picks the standardize function)."""
+    from dataclasses import replace
+
+    data = replace(config.data, datasets=(path,), weights=(), mixture=None, data_dir=data_dir or config.data.data_dir)
+    return make_iterator(replace(config, data=data), **kwargs)
+
+
+def from_trajectories(trajectories, config, spec: str = "sim", name: str = "memory", batch_size: int | None = None,
+                      process_index: int = 0, process_count: int = 1, seed: int | None = None, *,
+                      num_workers: int | None = None, prefetch: int = 2, augment: bool = True) -> SeerIterator:
+    """The same iterator over in-memory `Trajectory` objects (tests, demos); `spec` gives the arm scaling
+    and gripper metadata."""
+    from data_pipelines.source_memory import MemorySource
+
+    d = config.data
+    src = MemorySource(list(trajectories), name, spec, config.model.image_size, (d.rgb_pad, d.gripper_pad),
+                       d.skip_bad, process_index, process_count)
+    st = [stats_lib.compute(MemorySource(list(trajectories), name, spec, images=False), progress=False)] \
+        if needs_stats(config, 1) else [None]
+    return SeerIterator([src], [1.0], config, _per_host(config, batch_size, process_count),
+                        d.seed if seed is None else seed, st, num_workers, prefetch, augment,
+                        process_index, process_count)
+
+
+__all__ = ["SeerIterator", "make_iterator", "from_directory", "from_trajectories", "check_window", "DataError"]

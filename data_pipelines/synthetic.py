@@ -1,0 +1,90 @@
+"""Synthetic RLDS data in the playtable schema, for benchmarks and tests (`seer-jax bench data`).
+
+`playtable_features` is the schema our MJX playtable writes (and the `sim` standardize function reads):
+  steps/observation/rgb_static, rgb_gripper  Image (S, S, 3) uint8, JPEG
+  steps/observation/robot_obs                float32 (7,): EEF xyz, Euler xyz, gripper (+1 open, -1 closed)
+  steps/observation/scene_obs                float32 (N,)
+  steps/action                               float32 (7,): relative action in [-1, 1], gripper +1 open
+  steps/language_instruction                 string ("" for play)
+  steps/is_first, is_last, is_terminal       bool
+  episode_metadata/{task, variant}           string;  episode_metadata/{episode_id, seed}  int64
+
+Synthetic frames are textured (a smooth random field that drifts with the step, plus sensor noise), so
+their JPEGs cost about what camera frames cost to decode; JPEG encoding runs on a thread pool.
+"""
+
+from __future__ import annotations
+
+import io
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+from PIL import Image
+
+from data_pipelines.tf_setup import tfds
+from data_pipelines.writer import rlds_features, write_rlds
+
+
+def playtable_features(image_size: int = 224, scene_dim: int = 8):
+    F = tfds.features
+    img = F.Image(shape=(image_size, image_size, 3), dtype=np.uint8, encoding_format="jpeg")
+    step = {
+        "observation": F.FeaturesDict({
+            "rgb_static": img, "rgb_gripper": img,
+            "robot_obs": F.Tensor(shape=(7,), dtype=np.float32),
+            "scene_obs": F.Tensor(shape=(scene_dim,), dtype=np.float32),
+        }),
+        "action": F.Tensor(shape=(7,), dtype=np.float32),
+        "language_instruction": F.Text(),
+    }
+    meta = {"task": F.Text(), "variant": F.Text(), "episode_id": F.Scalar(dtype=np.int64),
+            "seed": F.Scalar(dtype=np.int64)}
+    return rlds_features(step, meta)
+
+
+def jpeg(image: np.ndarray, quality: int = 95) -> bytes:
+    buf = io.BytesIO()
+    Image.fromarray(image).save(buf, format="JPEG", quality=quality)
+    return buf.getvalue()
+
+
+def textured_frames(rng: np.random.Generator, num_steps: int, size: int) -> np.ndarray:
+    """(T, S, S, 3) uint8: a smooth random field drifting one pixel per step, plus noise."""
+    coarse = rng.uniform(0, 255, (size // 16 + 2, (size + num_steps) // 16 + 2, 3)).astype(np.uint8)
+    field = np.asarray(Image.fromarray(coarse).resize((coarse.shape[1] * 16, coarse.shape[0] * 16),
+                                                      Image.BICUBIC))
+    frames = np.stack([field[:size, t:t + size] for t in range(num_steps)]).astype(np.int16)
+    frames += rng.integers(-6, 7, frames.shape, dtype=np.int16)
+    return np.clip(frames, 0, 255).astype(np.uint8)
+
+
+def synthetic_episode(episode_id: int, num_steps: int, image_size: int, seed: int = 0, scene_dim: int = 8,
+                      pool: ThreadPoolExecutor | None = None, instruction: str = "do the synthetic task") -> dict:
+    """One episode in the playtable schema with textured JPEG frames and smooth random actions."""
+    rng = np.random.default_rng([seed, episode_id])
+    static, wrist = textured_frames(rng, num_steps, image_size), textured_frames(rng, num_steps, image_size)
+    images = list(static) + list(wrist)
+    encoded = list(pool.map(jpeg, images)) if pool else [jpeg(x) for x in images]
+    actions = np.clip(np.cumsum(rng.normal(0, 0.1, (num_steps, 7)), axis=0), -1, 1).astype(np.float32)
+    actions[:, 6] = np.where(np.arange(num_steps) < num_steps // 2, 1.0, -1.0)
+    pose = np.cumsum(rng.normal(0, 0.01, (num_steps, 6)), axis=0)
+    grip_state = np.concatenate([[1.0], actions[:-1, 6]])
+    robot_obs = np.concatenate([pose, grip_state[:, None]], axis=1).astype(np.float32)
+    steps = [{
+        "observation": {"rgb_static": encoded[t], "rgb_gripper": encoded[num_steps + t],
+                        "robot_obs": robot_obs[t], "scene_obs": rng.normal(0, 1, scene_dim).astype(np.float32)},
+        "action": actions[t], "language_instruction": instruction,
+        "is_first": t == 0, "is_last": t == num_steps - 1, "is_terminal": t == num_steps - 1,
+    } for t in range(num_steps)]
+    return {"steps": steps, "episode_metadata": {"task": "synthetic", "variant": "bench",
+                                                 "episode_id": episode_id, "seed": seed}}
+
+
+def write_synthetic(out_dir: str, name: str = "synthetic_playtable", num_episodes: int = 64, num_steps: int = 100,
+                    image_size: int = 224, seed: int = 0, workers: int | None = None,
+                    num_shards: int | None = None) -> str:
+    """Write a synthetic playtable-schema RLDS set and return its builder directory."""
+    with ThreadPoolExecutor(workers) as pool:
+        episodes = (synthetic_episode(i, num_steps, image_size, seed, pool=pool) for i in range(num_episodes))
+        return write_rlds(out_dir, name, playtable_features(image_size), episodes, num_shards=num_shards,
+                          description=f"synthetic playtable-schema data: {num_episodes} x {num_steps} steps")
