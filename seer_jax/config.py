@@ -40,6 +40,7 @@ class ModelConfig:
     atten_only_obs: bool = False
     attn_robot_proprio_state: bool = False
     mask_l_obs_ratio: float = 0.0
+    inv_sees_frs: bool = True  # rule 3; False is the paper's ablation "[INV] does not attend [FRS]"
     # Vision encoder: MAE ViT (ViT-B/16 in the paper presets).
     vit_width: int = 768
     vit_depth: int = 12

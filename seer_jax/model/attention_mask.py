@@ -7,7 +7,7 @@ The sequence is K blocks, timestep-major. Masks are boolean (K*T, K*T), True = t
 column. Rules, per timestep i:
   1. block-causal: no row of block i sees a later block; group A is bidirectional inside a block;
   2. readouts are invisible: no row sees block i's [FRS] or [INV] (not even the token itself);
-  3. [INV] of block i sees [FRS] of block i;
+  3. [INV] of block i sees [FRS] of block i (unless `inv_sees_frs` is off: the paper's ablation);
   4. `atten_only_obs`: [INV] of block i sees only block i's image latents and [CLS] tokens and its [FRS]
      (+ block i's [STATE] with `attn_robot_proprio_state`; minus a random `mask_l_obs_ratio` of the
      [FRS], drawn per block and shared by the batch, during pretraining);
@@ -99,12 +99,14 @@ def build_mask(cfg: ModelConfig, seq_len: int | None = None) -> np.ndarray:
         s, e = i * t, (i + 1) * t
         allowed[s:e, e:] = False  # 1. block-causal
         allowed[:, s + lay.num_a:e] = False  # 2. readouts invisible
-        if len(frs) and len(inv):  # 3. INV sees the current FRS
+        inv_frs = len(frs) and len(inv) and cfg.inv_sees_frs
+        if inv_frs:  # 3. INV sees the current FRS
             allowed[np.ix_(s + inv, s + frs)] = True
         if cfg.atten_only_obs and len(inv):  # 4. INV sees only current observations (+ FRS)
             allowed[s + inv, :] = False
             allowed[np.ix_(s + inv, s + obs)] = True
-            allowed[np.ix_(s + inv, s + frs)] = True
+            if inv_frs:
+                allowed[np.ix_(s + inv, s + frs)] = True
             if cfg.attn_robot_proprio_state:
                 allowed[s + inv, s + TokenLayout.STATE] = True
         g = cfg.atten_goal
@@ -114,7 +116,7 @@ def build_mask(cfg: ModelConfig, seq_len: int | None = None) -> np.ndarray:
 
 
 def num_dropped_frs(cfg: ModelConfig) -> int:
-    return int(cfg.mask_l_obs_ratio * 2 * cfg.num_obs_token_per_image) if cfg.atten_only_obs else 0
+    return int(cfg.mask_l_obs_ratio * 2 * cfg.num_obs_token_per_image) if cfg.atten_only_obs and cfg.inv_sees_frs else 0
 
 
 def sample_mask(cfg: ModelConfig, key: jax.Array) -> jax.Array:

@@ -85,6 +85,14 @@ def test_rules_for_every_token_group(flags):
                 assert keys == at(range(t + 1), GROUP_A)
 
 
+def test_ablation_inv_without_frs():
+    cfg = small_cfg(inv_sees_frs=False)
+    assert visible(build_mask(cfg), cfg, 1, "A0") == at([0, 1], GROUP_A)
+    pt = small_cfg(inv_sees_frs=False, atten_goal=1, atten_goal_state=True, atten_only_obs=True)
+    assert visible(build_mask(pt), pt, 1, "A0") == at([1], ["Ip0", "Iw0", "Cp", "Cw"])
+    assert visible(build_mask(pt), pt, 0, "Fp0") == at([0], GROUP_A) | {(1, "S")}  # FRS rows unchanged
+
+
 def test_goal_state_needs_both_flags():
     only_goal = small_cfg(atten_goal=1)
     assert visible(build_mask(only_goal), only_goal, 0, "Fp0") == at([0], GROUP_A)

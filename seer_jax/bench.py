@@ -1,0 +1,221 @@
+"""`seer-jax bench train | infer | data`: measured throughput, written as JSON.
+
+Every figure is measured on the machine that runs the command: a warm-up, then the median of timed steps,
+each synchronised with `block_until_ready`. The JSON records device, versions, config and git commit, so
+numbers are compared only within one run on one card.
+
+  train  the sharded train step (data loading excluded: batches are random arrays already on the devices);
+         samples/s, step ms, peak device memory, MFU from the compiled step's counted FLOPs
+  infer  one policy step at B=1 (or a batch), with and without the history cache
+  data   windows/s of the data pipeline (see data_pipelines.bench)
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import statistics
+import subprocess
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from seer_jax.config import Config, get_preset, override, to_dict
+
+# bf16 dense matrix peak used for MFU, TFLOP/s. The H100/H200 figure is the one the performance issue uses
+# (what these cards sustain on large bf16 matmuls); pass --peak-tflops to use another.
+PEAK_TFLOPS = {"H100": 790.0, "H200": 790.0}
+
+
+def environment() -> dict:
+    """Device, versions and commit for a results JSON."""
+    import flax
+    import optax
+
+    dev = jax.devices()[0]
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True,
+                                cwd=Path(__file__).resolve().parent).stdout.strip()
+        dirty = bool(subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True,
+                                    text=True, cwd=Path(__file__).resolve().parent).stdout.strip())
+    except (OSError, subprocess.CalledProcessError):
+        commit, dirty = "unknown", False
+    return {
+        "device": getattr(dev, "device_kind", dev.platform), "platform": dev.platform,
+        "num_devices": jax.device_count(), "num_processes": jax.process_count(),
+        "jax": jax.__version__, "flax": flax.__version__, "optax": optax.__version__,
+        "python": platform.python_version(), "commit": commit, "dirty": dirty,
+        "time": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+    }
+
+
+def peak_memory_bytes() -> int | None:
+    stats = [d.memory_stats() or {} for d in jax.local_devices()]
+    peaks = [s.get("peak_bytes_in_use") for s in stats if s.get("peak_bytes_in_use") is not None]
+    return max(peaks) if peaks else None
+
+
+def peak_tflops(device_kind: str, given: float | None) -> float | None:
+    if given:
+        return given
+    return next((v for k, v in PEAK_TFLOPS.items() if k in device_kind), None)
+
+
+def time_steps(fn, steps: int, warmup: int) -> list[float]:
+    """Seconds per call of `fn()` (which returns something to block on), after `warmup` calls."""
+    for _ in range(warmup):
+        jax.block_until_ready(fn())
+    times = []
+    for _ in range(steps):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn())
+        times.append(time.perf_counter() - t0)
+    return times
+
+
+def compiled_flops(compiled) -> float | None:
+    try:
+        cost = compiled.cost_analysis()
+    except Exception:  # noqa: BLE001 - not every backend reports costs
+        return None
+    if isinstance(cost, (list, tuple)):
+        cost = cost[0] if cost else {}
+    flops = (cost or {}).get("flops")
+    return float(flops) if flops else None
+
+
+def random_batch(cfg: Config, batch_size: int, frozen_features: bool, sharding) -> dict:
+    """A train-step batch (accum 1) of random data, placed on the devices."""
+    m = cfg.model
+    window = max(cfg.data.window, m.supervised_steps + cfg.data.future_steps, m.seq_len)
+    kp, a = m.supervised_steps, m.action_pred_steps
+    key = jax.random.key(0)
+    ks = jax.random.split(key, 6)
+    b = (1, batch_size)
+
+    def make():
+        batch = {
+            "frames": jax.random.randint(ks[0], (*b, window, 2, m.image_size, m.image_size, 3), 0, 256, jnp.int32
+                                         ).astype(jnp.uint8),
+            "frame_mask": jnp.ones((*b, window), bool),
+            "state": jax.random.normal(ks[1], (*b, window, m.state_dim)),
+            "actions": jnp.concatenate([jax.random.uniform(ks[2], (*b, kp, a, 6), minval=-1, maxval=1),
+                                        jax.random.bernoulli(ks[3], 0.5, (*b, kp, a, 1)).astype(jnp.float32)], -1),
+            "action_mask": jnp.ones((*b, kp, a), bool),
+            "text_tokens": jnp.zeros((*b, m.text_context), jnp.int32).at[..., 0].set(49406).at[..., 1].set(49407),
+        }
+        if frozen_features:
+            batch["vision_features"] = jax.random.normal(
+                ks[4], (*b, m.seq_len, 2, 1 + m.num_patches, m.vit_width), jnp.bfloat16)
+        return batch
+
+    return jax.jit(make, out_shardings=sharding)()
+
+
+def bench_train(cfg: Config, batch_size: int, steps: int, warmup: int, frozen_features: bool,
+                peak: float | None) -> dict:
+    from seer_jax import parallel
+    from seer_jax.train.optimizer import make_optimizer
+    from seer_jax.train.state import abstract_state, init_state, state_shardings
+    from seer_jax.train.step import batch_shardings, make_train_step
+
+    cfg = replace(cfg, train=replace(cfg.train, batch_size=batch_size, grad_accum=1))
+    mesh = parallel.mesh_from_config(cfg.train)
+    optimizer = make_optimizer(cfg.train)
+    shardings = state_shardings(abstract_state(cfg, optimizer), mesh)
+    state = init_state(cfg, optimizer, shardings)
+    batch = random_batch(cfg, batch_size, frozen_features, batch_shardings(mesh))
+    step = make_train_step(cfg, mesh, optimizer, shardings)
+    t0 = time.perf_counter()
+    compiled = step.lower(state, batch).compile()
+    compile_s = time.perf_counter() - t0
+    flops = compiled_flops(compiled)
+    holder = {"state": state}
+
+    def run():
+        holder["state"], metrics = compiled(holder["state"], batch)
+        return metrics["total"]
+
+    times = time_steps(run, steps, warmup)
+    med = statistics.median(times)
+    env = environment()
+    peak = peak_tflops(env["device"], peak)
+    achieved = flops / med / 1e12 if flops else None
+    return {
+        "kind": "train", **env,
+        "config": {"preset": cfg.name, "batch_size": batch_size, "precision": cfg.train.precision,
+                   "attention_impl": cfg.model.attention_impl, "frozen_features": frozen_features,
+                   "mesh": dict(mesh.shape), "full": to_dict(cfg)},
+        "steps_timed": steps, "warmup": warmup, "compile_s": compile_s,
+        "step_ms_median": med * 1e3, "step_ms_p10": float(np.percentile(times, 10)) * 1e3,
+        "step_ms_p90": float(np.percentile(times, 90)) * 1e3,
+        "samples_per_s": batch_size / med,
+        "peak_memory_bytes": peak_memory_bytes(),
+        "flops_per_step": flops, "achieved_tflops": achieved, "peak_tflops": peak,
+        "mfu": achieved / peak if achieved and peak else None,
+    }
+
+
+def _resolve(args) -> Config:
+    try:
+        cfg = get_preset(args.preset)
+    except KeyError as e:
+        raise SystemExit(f"seer-jax bench: {e.args[0]}")
+    cfg = override(cfg, list(args.override))
+    if args.precision:
+        cfg = replace(cfg, train=replace(cfg.train, precision=args.precision))
+    if args.attention:
+        cfg = replace(cfg, model=replace(cfg.model, attention_impl=args.attention))
+    return cfg
+
+
+def _write(result: dict, out: str | None) -> None:
+    text = json.dumps(result, indent=2, default=str)
+    if out:
+        Path(out).parent.mkdir(parents=True, exist_ok=True)
+        Path(out).write_text(text)
+    summary = {k: result[k] for k in ("device", "samples_per_s", "step_ms_median", "peak_memory_bytes", "mfu")
+               if k in result}
+    print(json.dumps(summary, default=str))
+
+
+def run_train(args) -> int:
+    cfg = _resolve(args)
+    if args.steps < 20 and not args.allow_few_steps:
+        raise SystemExit("seer-jax bench train: time at least 20 steps (--steps), or pass --allow-few-steps")
+    _write(bench_train(cfg, args.batch_size, args.steps, args.warmup, args.frozen_features, args.peak_tflops),
+           args.out)
+    return 0
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--preset", default="seer")
+    p.add_argument("--batch-size", type=int, default=16)
+    p.add_argument("--steps", type=int, default=20, help="timed steps (median reported; at least 20)")
+    p.add_argument("--warmup", type=int, default=3)
+    p.add_argument("--precision", choices=("bf16", "fp32"))
+    p.add_argument("--attention", choices=("xla", "cudnn"))
+    p.add_argument("--allow-few-steps", action="store_true", help="permit fewer than 20 timed steps (smoke tests)")
+    p.add_argument("--out", help="write the JSON result here")
+    p.add_argument("override", nargs="*", help="config overrides section.field=value")
+
+
+def register(subparsers, name: str, help_text: str) -> None:
+    p = subparsers.add_parser(name, help=help_text, description=__doc__)
+    sub = p.add_subparsers(dest="bench", metavar="WHAT", required=True)
+    t = sub.add_parser("train", help="train-step throughput, memory and MFU")
+    _common(t)
+    t.add_argument("--frozen-features", action="store_true", help="feed precomputed MAE features (frozen-feature mode)")
+    t.add_argument("--peak-tflops", type=float, help="device peak for MFU (default: known cards)")
+    t.set_defaults(func=run_train)
+    try:
+        from data_pipelines.bench import add_parser as add_data_parser
+    except ModuleNotFoundError as e:
+        sub.add_parser("data", help=f"data pipeline windows/s (unavailable: {e.name} missing)")
+    else:
+        add_data_parser(sub)
