@@ -33,7 +33,8 @@ class ModelConfig:
     image_size: int = 224
     patch_size: int = 16
     gripper_width: bool = False  # state 8-d (two finger positions) instead of 7-d (binary gripper)
-    dropout: float = 0.1
+    dropout: float = 0.1  # GPT-2: embeddings, attention output, MLP output
+    attn_dropout: float = 0.1  # GPT-2: attention probabilities; 0 lets the fused (cuDNN) attention kernel run
     # Mask flags (reference section 1.2). Pretraining presets set them; fine-tuning and eval do not.
     atten_goal: int = 0
     atten_goal_state: bool = False

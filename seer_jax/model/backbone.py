@@ -1,7 +1,7 @@
 """GPT-2 style backbone without token or position embeddings.
 
 Inputs enter as embeddings; dropout (0.1) on them, pre-LN blocks with gelu-tanh and dropout on the
-attention probabilities, the attention output and the MLP output, then `ln_f`. Only the Seer mask is in
+attention probabilities (`attn_dropout_rate`), the attention output and the MLP output, then `ln_f`. Only the Seer mask is in
 force (the reference registers GPT-2's causal buffer but never applies it). Weights start as Hugging
 Face's GPT-2 init: N(0, 0.02), and N(0, 0.02 / sqrt(2 * layers)) for the two output projections.
 """
@@ -19,6 +19,7 @@ class GPT2Backbone(nn.Module):
     num_layers: int = 24
     num_heads: int = 12
     dropout_rate: float = 0.1
+    attn_dropout_rate: float = 0.1
     impl: str = "xla"
     dtype: jnp.dtype = jnp.float32
 
@@ -29,6 +30,7 @@ class GPT2Backbone(nn.Module):
         init = nn.initializers.normal(0.02)
         proj_init = nn.initializers.normal(0.02 / np.sqrt(2 * self.num_layers))
         for i in range(self.num_layers):
-            x = Block(self.num_heads, 4, "gelu_tanh", ln_eps=1e-5, dropout_rate=self.dropout_rate, impl=self.impl,
-                      kernel_init=init, proj_init=proj_init, dtype=self.dtype, name=f"h_{i}")(x, mask, deterministic)
+            x = Block(self.num_heads, 4, "gelu_tanh", ln_eps=1e-5, dropout_rate=self.dropout_rate,
+                      attn_dropout_rate=self.attn_dropout_rate, impl=self.impl, kernel_init=init, proj_init=proj_init,
+                      dtype=self.dtype, name=f"h_{i}")(x, mask, deterministic)
         return nn.LayerNorm(epsilon=1e-5, dtype=self.dtype, name="ln_f")(x)

@@ -95,7 +95,8 @@ class Block(nn.Module):
     mlp_ratio: int = 4
     activation: str = "gelu"
     ln_eps: float = 1e-5
-    dropout_rate: float = 0.0  # GPT-2: attention probabilities, attention output and MLP output
+    dropout_rate: float = 0.0  # GPT-2: attention output and MLP output
+    attn_dropout_rate: float = 0.0  # GPT-2: attention probabilities
     impl: str = "xla"
     kernel_init: Initializer = xavier
     proj_init: Initializer = xavier
@@ -105,7 +106,7 @@ class Block(nn.Module):
     def __call__(self, x, mask=None, deterministic: bool = True):
         drop = nn.Dropout(self.dropout_rate)
         h = nn.LayerNorm(epsilon=self.ln_eps, dtype=self.dtype, name="norm1")(x)
-        h = SelfAttention(self.num_heads, dropout_rate=self.dropout_rate, impl=self.impl,
+        h = SelfAttention(self.num_heads, dropout_rate=self.attn_dropout_rate, impl=self.impl,
                           kernel_init=self.kernel_init, proj_init=self.proj_init, dtype=self.dtype,
                           name="attn")(h, mask, deterministic)
         x = x + drop(h, deterministic=deterministic)
