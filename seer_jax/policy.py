@@ -32,6 +32,7 @@ runtime can use `Policy` without Flax.
 
 from __future__ import annotations
 
+import functools
 from collections import OrderedDict
 from typing import Any, Callable, Mapping, Sequence
 
@@ -202,6 +203,18 @@ def make_text_fn(cfg) -> Callable:
     return lambda params, tokens: model.apply({"params": params}, tokens, method=lambda m, t: m.text_encoder(t))
 
 
+@functools.lru_cache(maxsize=32)
+def jitted_step(cfg, cache_history: bool, temporal_ensembling: bool, ensembling_temp: float) -> Callable:
+    """`jax.jit(make_step_fn(...))`, one per setting, so policies of one model share compilations."""
+    return jax.jit(make_step_fn(cfg, cache_history=cache_history, temporal_ensembling=temporal_ensembling,
+                                ensembling_temp=ensembling_temp))
+
+
+@functools.lru_cache(maxsize=32)
+def jitted_text(cfg) -> Callable:
+    return jax.jit(make_text_fn(cfg))
+
+
 # ---- instructions -----------------------------------------------------------------------------------------
 class InstructionEncoder:
     """Instruction strings -> CLIP text features (n, E), from a precomputed table or an encoder, memoised.
@@ -233,13 +246,11 @@ class InstructionEncoder:
         return np.stack([self._table[t] if t in self._table else self._memo[t] for t in texts])
 
 
-def default_tokenizer():
-    """The project's CLIP tokenizer (`seer_jax.model.tokenizer.load_tokenizer`), or None where it is absent."""
-    try:
-        from seer_jax.model.tokenizer import load_tokenizer
-    except ModuleNotFoundError:
-        return None
-    return load_tokenizer()
+def default_tokenizer(texts: Sequence[str]) -> np.ndarray:
+    """The project's CLIP tokenizer (`seer_jax.model.tokenizer`), loaded on first use: texts -> (n, 77) int32."""
+    from seer_jax.model.tokenizer import load_tokenizer
+
+    return load_tokenizer()(texts)
 
 
 # ---- the stateful wrapper ---------------------------------------------------------------------------------
@@ -266,19 +277,18 @@ class Policy:
     @classmethod
     def from_params(cls, params, config, norm_stats: Mapping | None = None, *, num_worlds: int = 1,
                     temporal_ensembling: bool | None = None, ensembling_temp: float | None = None,
-                    cache_history: bool = True, tokenizer: Callable | None = None,
+                    cache_history: bool = True, tokenizer: Callable | None = default_tokenizer,
                     instruction_features: Mapping[str, np.ndarray] | None = None) -> "Policy":
         """A jitted Flax policy. `config`: a seer_jax Config (its eval part gives the execution mode unless
-        overridden); `tokenizer(texts) -> (n, 77) int32` defaults to the project's CLIP tokenizer."""
+        overridden); `tokenizer(texts) -> (n, 77) int32` (None: only `instruction_features` are known)."""
         cfg = config.model
         te = config.eval.temporal_ensembling if temporal_ensembling is None else temporal_ensembling
         temp = config.eval.ensembling_temp if ensembling_temp is None else ensembling_temp
-        step = jax.jit(make_step_fn(cfg, cache_history=cache_history, temporal_ensembling=te, ensembling_temp=temp))
+        step = jitted_step(cfg, cache_history, bool(te), float(temp))
         norm = jax.tree.map(jnp.asarray, norm_arrays(norm_stats))
-        tokenizer = default_tokenizer() if tokenizer is None else tokenizer
         encode = None
         if tokenizer is not None:
-            text = jax.jit(make_text_fn(cfg))
+            text = jitted_text(cfg)
             encode = lambda texts: np.asarray(text(params, jnp.asarray(tokenizer(texts), jnp.int32)))  # noqa: E731
         return cls(lambda cache, inputs: step(params, norm, cache, inputs), init_cache(cfg, num_worlds, cache_history),
                    InstructionEncoder(encode, instruction_features), num_worlds=num_worlds,
