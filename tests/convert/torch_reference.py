@@ -17,6 +17,24 @@ from torch import nn
 from torch.nn import functional as F
 
 
+def max_rel_error(ours, theirs) -> float:
+    """max |ours - theirs| / max |theirs| over the whole output (what the parity tests bound by 1e-5)."""
+    ours = np.asarray(ours, np.float64)
+    theirs = np.asarray(theirs.detach().numpy() if hasattr(theirs, "detach") else theirs, np.float64)
+    assert ours.shape == theirs.shape, (ours.shape, theirs.shape)
+    return float(np.abs(ours - theirs).max() / np.abs(theirs).max())
+
+
+def perturb(module: nn.Module, seed: int = 0, scale: float = 0.05) -> nn.Module:
+    """Add noise to every parameter, so LayerNorm scales/biases and zero-initialised biases are not trivial."""
+    g = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        for p in module.parameters():
+            if p.requires_grad:  # fixed tables (sin-cos positions) stay as they are
+                p.add_(torch.randn(p.shape, generator=g) * scale)
+    return module
+
+
 def sincos_table(width: int, grid: int) -> np.ndarray:
     """Section 2.8: first E/2 channels the column, last E/2 the row; each half [sin(p w), cos(p w)],
     w_k = 10000^(-k / (E/4)), k < E/4; tokens row-major; float64 then float32."""
@@ -252,8 +270,8 @@ class SeerTrainable(nn.Module):
         self.register_buffer("decoder_positions", torch.from_numpy(positions), persistent=False)
 
     # ---- the reference's readouts and encoders, module by module (section 2) ---------------------------
-    def encode_state(self, state):  # (..., 7) -> (..., D)
-        gripper = F.one_hot((state[..., 6] >= 1).long(), 2).to(state.dtype)
+    def encode_state(self, state, gripper_width: bool = False):  # (..., 7) or (..., 8) -> (..., D)
+        gripper = state[..., 6:8] if gripper_width else F.one_hot((state[..., 6] >= 1).long(), 2).to(state.dtype)
         return self.state_projector(torch.cat([self.arm_state_encoder(state[..., :6]),
                                                self.gripper_state_encoder(gripper)], dim=-1))
 
@@ -307,17 +325,20 @@ def small_config():
                    text_embed_dim=64, resampler_depth=2, decoder_depth=2)
 
 
-def torch_models(cfg, seed: int = 0) -> tuple[SeerTrainable, MAEEncoder, OpenAICLIPText]:
-    """Random PyTorch reference modules with the shapes of a seer-jax ModelConfig."""
+def seer_trainable(cfg, seed: int = 0) -> SeerTrainable:
+    """A random reference `SeerTrainable` with the shapes of a seer-jax ModelConfig."""
     torch.manual_seed(seed)
-    seer = SeerTrainable(
+    return SeerTrainable(
         d=cfg.hidden_dim, layers=cfg.num_layers, heads=cfg.num_heads, q=cfg.num_resampler_query,
         no=cfg.num_obs_token_per_image, a=cfg.action_pred_steps, k=cfg.seq_len, vit_width=cfg.vit_width,
         text_embed=cfg.text_embed_dim, patch=cfg.patch_size, image=cfg.image_size, resampler_depth=cfg.resampler_depth,
         resampler_heads=cfg.resampler_heads, resampler_dim_head=cfg.resampler_dim_head, decoder_depth=cfg.decoder_depth,
-        decoder_heads=cfg.decoder_heads)
+        decoder_heads=cfg.decoder_heads).eval()
+
+
+def torch_models(cfg, seed: int = 0) -> tuple[SeerTrainable, MAEEncoder, OpenAICLIPText]:
+    """Random PyTorch reference modules (Seer trainable part, MAE, OpenAI CLIP) with a ModelConfig's shapes."""
+    seer = seer_trainable(cfg, seed)
     vision = MAEEncoder(cfg.image_size, cfg.patch_size, cfg.vit_width, cfg.vit_depth, cfg.vit_heads, cfg.vit_mlp_ratio)
     text = OpenAICLIPText(cfg.text_vocab_size, cfg.text_context, cfg.text_width, cfg.text_layers, cfg.text_embed_dim)
-    for m in (seer, vision, text):
-        m.eval()
-    return seer, vision, text
+    return seer, vision.eval(), text.eval()
