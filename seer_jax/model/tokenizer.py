@@ -194,11 +194,12 @@ def vocab_file_in(directory: str | os.PathLike) -> Path | None:
 def _merge_lines(lines: list[str], source: str) -> list[tuple[str, str]]:
     if lines and "#version" in lines[0]:
         lines = lines[1:]
+    lines = [line for line in lines if line.strip()]  # trailing newlines
     merges = []
     for n, line in enumerate(lines[:NUM_MERGES]):
         pair = line.split()
         if len(pair) != 2:
-            raise TokenizerError(f"{source}: line {n + 2} is not a BPE merge ('a b'): {line[:40]!r}")
+            raise TokenizerError(f"{source}: merge {n + 1} is not a BPE merge ('a b'): {line[:40]!r}")
         merges.append((pair[0], pair[1]))
     return merges
 
