@@ -29,7 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import seer_jax
-from seer_jax.config import Config, get_preset, to_dict, to_json
+from seer_jax.config import Config, get_preset, to_json
 from seer_jax.policy import init_cache, jitted_step, jitted_text, norm_arrays
 from seer_jax.serve.runtime import FORMAT
 
@@ -73,13 +73,15 @@ def _git_commit() -> str | None:
 def export_policy(params, config: Config, out_dir, *, norm_stats: Mapping | None = None,
                   batch_sizes: Sequence[int] = (1,), bf16: bool = False,
                   camera_shapes: Mapping[str, tuple[int, int]] | None = None, instructions: Sequence[str] = (),
+                  instruction_features: Mapping[str, np.ndarray] | None = None,
                   temporal_ensembling: bool | None = None, ensembling_temp: float | None = None,
                   platforms: Sequence[str] | None = None, tokenizer_source: str | Path | None = None,
                   source: Mapping | None = None) -> Path:
     """Write the export of (params, config) to `out_dir` (created; must be empty or absent). Returns its path.
 
     `tokenizer_source`: a CLIP BPE file or a directory holding one (`seer_jax.model.tokenizer.read_bpe`),
-    shipped as `tokenizer/`; needed for `instructions` (texts whose CLIP features are precomputed)."""
+    shipped as `tokenizer/`; needed for `instructions` (texts whose CLIP features are computed here).
+    `instruction_features` {text: (E,)} are stored as given."""
     out = Path(out_dir).expanduser().absolute()
     if out.exists() and any(out.iterdir()):
         raise FileExistsError(f"export directory {out} is not empty")
@@ -93,6 +95,12 @@ def export_policy(params, config: Config, out_dir, *, norm_stats: Mapping | None
     sizes = sorted({int(b) for b in batch_sizes} | {1})
     if sizes[0] < 1:
         raise ValueError(f"batch sizes must be >= 1, got {list(batch_sizes)}")
+    if instructions and tokenizer_source is None:
+        raise ValueError("precomputing instruction embeddings needs a CLIP BPE vocabulary (tokenizer_source)")
+    table = {k: np.asarray(v, np.float32) for k, v in (instruction_features or {}).items()}
+    bad = {k: v.shape for k, v in table.items() if v.shape != (m.text_embed_dim,)}
+    if bad:
+        raise ValueError(f"instruction features must be ({m.text_embed_dim},) CLIP text features, got {bad}")
     flat, param_dtype = flatten_params(params, bf16)
     if bf16:
         params = jax.tree.map(lambda x: jnp.asarray(x, jnp.bfloat16) if jnp.issubdtype(jnp.asarray(x).dtype,
@@ -102,8 +110,8 @@ def export_policy(params, config: Config, out_dir, *, norm_stats: Mapping | None
     kw = {"platforms": list(platforms)} if platforms else {}
     files = {}
     p_spec, n_spec = _abstract(params), _abstract(norm)
+    step = jitted_step(m, True, te, temp)
     for b in sizes:
-        step = jitted_step(m, True, te, temp)
         exported = jax.export.export(step, **kw)(p_spec, n_spec, _abstract(init_cache(m, b)),
                                                  _inputs_spec(config, b, cams))
         files[f"step_b{b}"] = f"step_b{b}.jaxexport"
@@ -120,12 +128,13 @@ def export_policy(params, config: Config, out_dir, *, norm_stats: Mapping | None
         vocab = write_vocab(out / "tokenizer", read_bpe(tokenizer_source)[0])
         files["tokenizer"] = str(vocab.relative_to(out))
     if instructions:
-        if tokenizer_source is None:
-            raise ValueError("precomputing instruction embeddings needs a CLIP BPE vocabulary (tokenizer_source)")
-        texts = sorted(set(instructions))
-        ids = load_tokenizer(out / "tokenizer")(texts)
-        feats = np.asarray(jitted_text(m)(params, jnp.asarray(ids)), np.float32)
-        np.savez(out / "instructions.npz", texts=np.asarray(texts, dtype=str), features=feats)
+        texts = sorted(set(instructions) - set(table))
+        feats = jitted_text(m)(params, jnp.asarray(load_tokenizer(out / "tokenizer")(texts)))
+        table.update(zip(texts, np.asarray(feats, np.float32)))
+    if table:
+        texts = sorted(table)
+        np.savez(out / "instructions.npz", texts=np.asarray(texts, dtype=str),
+                 features=np.stack([table[t] for t in texts]))
         files["instructions"] = "instructions.npz"
     (out / "config.json").write_text(to_json(config))
     (out / "norm_stats.json").write_text(json.dumps(norm_stats, indent=2, sort_keys=True))

@@ -278,22 +278,27 @@ class Policy:
     def from_params(cls, params, config, norm_stats: Mapping | None = None, *, num_worlds: int = 1,
                     temporal_ensembling: bool | None = None, ensembling_temp: float | None = None,
                     cache_history: bool = True, tokenizer: Callable | None = default_tokenizer,
-                    instruction_features: Mapping[str, np.ndarray] | None = None) -> "Policy":
+                    instruction_features: Mapping[str, np.ndarray] | None = None,
+                    image_shapes: Mapping[str, tuple[int, int]] | None = None) -> "Policy":
         """A jitted Flax policy. `config`: a seer_jax Config (its eval part gives the execution mode unless
-        overridden); `tokenizer(texts) -> (n, 77) int32` (None: only `instruction_features` are known)."""
+        overridden); `tokenizer(texts) -> (n, 77) int32` (None: only `instruction_features` are known);
+        `image_shapes` {"rgb_static": (H, W), "rgb_gripper": (H, W)} restricts the accepted camera sizes."""
         cfg = config.model
         te = config.eval.temporal_ensembling if temporal_ensembling is None else temporal_ensembling
         temp = config.eval.ensembling_temp if ensembling_temp is None else ensembling_temp
         step = jitted_step(cfg, cache_history, bool(te), float(temp))
-        norm = jax.tree.map(jnp.asarray, norm_arrays(norm_stats))
+        # all committed to one device, like the step's outputs, so the first and later steps share a compilation
+        device = jax.devices()[0]
+        params, norm = jax.device_put(params, device), jax.device_put(norm_arrays(norm_stats), device)
         encode = None
         if tokenizer is not None:
             text = jitted_text(cfg)
             encode = lambda texts: np.asarray(text(params, jnp.asarray(tokenizer(texts), jnp.int32)))  # noqa: E731
-        return cls(lambda cache, inputs: step(params, norm, cache, inputs), init_cache(cfg, num_worlds, cache_history),
+        cache = jax.device_put(init_cache(cfg, num_worlds, cache_history), device)
+        return cls(lambda cache, inputs: step(params, norm, cache, inputs), cache,
                    InstructionEncoder(encode, instruction_features), num_worlds=num_worlds,
                    state_dim=cfg.state_dim, text_dim=cfg.text_embed_dim, chunk_len=cfg.action_pred_steps,
-                   temporal_ensembling=te, ensembling_temp=temp)
+                   temporal_ensembling=te, ensembling_temp=temp, image_shapes=image_shapes)
 
     @classmethod
     def from_checkpoint(cls, directory, step: int | None = None, **kwargs) -> "Policy":
@@ -309,6 +314,10 @@ class Policy:
         from seer_jax.serve.runtime import load_export
 
         return load_export(directory, **kwargs).policy(num_worlds)
+
+    def known_instructions(self) -> list[str]:
+        """Instructions with precomputed features (any other needs the tokenizer)."""
+        return self._instructions.known()
 
     # ---- episode API ----------------------------------------------------------------------------------------
     def reset(self, done_mask=None) -> None:

@@ -67,8 +67,10 @@ class Export:
                 raise ExportError(f"{d}: the manifest lists {name} as {rel}, which is missing")
         self.config = from_dict(json.loads((d / "config.json").read_text()))
         self.norm_stats = json.loads((d / "norm_stats.json").read_text())
-        self.params = jax.device_put(read_params(d / m["files"]["params"], m["param_dtype"]))
-        self.norm = jax.device_put(norm_arrays(self.norm_stats))
+        # committed to one device, like the step's outputs, so the first and later calls share one compilation
+        self.device = jax.devices()[0]
+        self.params = jax.device_put(read_params(d / m["files"]["params"], m["param_dtype"]), self.device)
+        self.norm = jax.device_put(norm_arrays(self.norm_stats), self.device)
         self._steps: dict[int, Callable] = {}
         text = jax.export.deserialize(bytearray((d / m["files"]["text_encoder"]).read_bytes()))
         self._text = jax.jit(text.call)
@@ -111,7 +113,8 @@ class Export:
         """A fresh per-episode policy over `num_worlds` worlds (an exported batch size)."""
         call, m, model = self._step(num_worlds), self.manifest, self.config.model
         params, norm = self.params, self.norm
-        return Policy(lambda cache, inputs: call(params, norm, cache, inputs), init_cache(model, num_worlds),
+        cache = jax.device_put(init_cache(model, num_worlds), self.device)
+        return Policy(lambda cache, inputs: call(params, norm, cache, inputs), cache,
                       self.instructions, num_worlds=num_worlds, state_dim=model.state_dim,
                       text_dim=model.text_embed_dim, chunk_len=model.action_pred_steps,
                       temporal_ensembling=m["temporal_ensembling"], ensembling_temp=m["ensembling_temp"],
