@@ -142,8 +142,9 @@ def convert_mae(src: str | Path, base: ModelConfig, trust_pickle: bool = False) 
         w = Weights(state, str(src), "Hugging Face ViTMAE")
         eps = config.get("layer_norm_eps", 1e-12)
         if eps != 1e-6:
-            w.report.notes.append(f"the Hugging Face config says layer_norm_eps={eps:g}; seer-jax's MAE uses 1e-6, "
-                                  f"the original MAE's value (the outputs differ by far less than 1e-5)")
+            w.report.notes.append(f"the Hugging Face config says layer_norm_eps={eps:g}; seer-jax's MAE uses 1e-6, the "
+                                  f"original MAE's value (outputs differ by about eps / activation variance: "
+                                  f"negligible for trained MAE weights)")
         fn = vit_from_hf
     elif src.is_file():
         data = load_state_dict_file(src, trust_pickle)

@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import os
 import pickle
+import re
 import zipfile
 from pathlib import Path
 from typing import Any
@@ -49,14 +50,22 @@ def load_torch(path: str | os.PathLike, trust_pickle: bool = False) -> Any:
     path = Path(path)
     if not path.is_file():
         raise ConversionError(f"{path} does not exist or is not a file")
+    with open(path, "rb") as f:
+        zipped = f.read(2) == b"PK"
+    if zipped and not zipfile.is_zipfile(path):
+        raise ConversionError(f"{path} ({_size(path)}) is a zip archive without its central directory: the file is "
+                              f"truncated (an interrupted download or copy?)")
     try:
         return torch.load(path, map_location="cpu", weights_only=not trust_pickle)
     except pickle.UnpicklingError as e:
-        if "weights only" in str(e).lower() or "weights_only" in str(e).lower():
-            first = str(e).strip().splitlines()[0]
+        refused = re.search(r"Unsupported global: GLOBAL ([\w.]+)", str(e))
+        if refused:
             raise ConversionError(f"{path}: the pickle holds Python objects besides tensors and plain containers "
-                                  f"({first}). If you trust the file, pass --trust-pickle.") from None
-        raise ConversionError(f"cannot read {path} ({_size(path)}) as a PyTorch file: {e}. "
+                                  f"(e.g. {refused.group(1)}), which torch.load(weights_only=True) refuses. If you "
+                                  f"trust the file, pass --trust-pickle.") from None
+        detail = re.search(r"WeightsUnpickler error:\s*(.+)", str(e))
+        raise ConversionError(f"cannot read {path} ({_size(path)}) as a PyTorch file: unpickling failed "
+                              f"({detail.group(1).strip() if detail else str(e).strip()[:200]}). "
                               f"Is it truncated or not a PyTorch checkpoint?") from None
     except (RuntimeError, EOFError, OSError, ValueError, AttributeError) as e:
         msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
