@@ -3,13 +3,22 @@ side to S with bicubic (antialiased) interpolation, then centre-crop S x S. Size
 torchvision: the long side becomes int(S * long / short), the crop starts at round((side - S) / 2).
 
 `tf_resize` runs inside the tf.data reader; `np_resize` (PIL) serves in-memory trajectories and tools.
-Images already S x S pass through untouched.
+Images already S x S pass through untouched. `encode_jpeg` is the writers' encoder.
 """
 
 from __future__ import annotations
 
+import io
+
 import numpy as np
 from PIL import Image
+
+
+def encode_jpeg(image: np.ndarray, quality: int = 95) -> bytes:
+    """(H, W, 3) uint8 -> JPEG bytes (PIL, libjpeg-turbo); used by the converters and synthetic data."""
+    buf = io.BytesIO()
+    Image.fromarray(image).save(buf, format="JPEG", quality=quality)
+    return buf.getvalue()
 
 
 def resized_shape(h: int, w: int, size: int) -> tuple[int, int]:

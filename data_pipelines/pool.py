@@ -1,7 +1,7 @@
 """Window sampling: windows drawn without replacement from a pool of decoded trajectories.
 
 Each epoch visits this host's episodes in a seeded permutation. Decoded trajectories enter the pool until
-it holds `capacity` frames (or one epoch's worth of episodes); every draw picks a trajectory with probability proportional to its windows
+it holds `capacity` frames (an episode still in the pool is not read again for the next epoch); every draw picks a trajectory with probability proportional to its windows
 not yet drawn and takes its next window from a seeded permutation of its starts, so each window of each
 episode is drawn exactly once per epoch and a trajectory leaves the pool when it has none left. Decoding
 each frame once serves all the windows that contain it.
@@ -83,6 +83,7 @@ class WindowPool:
         self._replay = {(e, p): d for e, p, d in members}
         self._items = self.source.read(self._positions(epoch, cursor, members, self._meta))
         self._since_kept = 0
+        self._order = (-1, None)
         for _ in members:  # re-read the pool as it was
             self._pull()
 
@@ -119,9 +120,18 @@ class WindowPool:
         self.entries.append(_Entry(epoch, pos, starts, drawn, traj))
         self.frames += len(traj)
 
+    def _next_position(self) -> int:
+        if self._order[0] != self.next_epoch:
+            self._order = (self.next_epoch, self.order(self.next_epoch))
+        return int(self._order[1][self.next_cursor])
+
     def _fill(self) -> None:
-        # Up to `capacity` frames, and never more trajectories than one epoch has (small datasets).
-        while not self.entries or (self.frames < self.capacity and len(self.entries) < len(self.source)):
+        # Up to `capacity` frames. An episode still in the pool from the previous epoch is not read again
+        # before it has left it, so every window is drawn once per epoch even when the pool spans epochs.
+        while not self.entries or self.frames < self.capacity:
+            nxt = self._next_position()
+            if any(e.pos == nxt for e in self.entries):
+                break
             self._pull()
 
     # -------------------------------------------------------------------------------------- drawing

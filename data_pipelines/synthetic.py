@@ -15,12 +15,12 @@ their JPEGs cost about what camera frames cost to decode; JPEG encoding runs on 
 
 from __future__ import annotations
 
-import io
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 from PIL import Image
 
+from data_pipelines.images import encode_jpeg
 from data_pipelines.tf_setup import tfds
 from data_pipelines.writer import rlds_features, write_rlds
 
@@ -42,12 +42,6 @@ def playtable_features(image_size: int = 224, scene_dim: int = 8):
     return rlds_features(step, meta)
 
 
-def jpeg(image: np.ndarray, quality: int = 95) -> bytes:
-    buf = io.BytesIO()
-    Image.fromarray(image).save(buf, format="JPEG", quality=quality)
-    return buf.getvalue()
-
-
 def textured_frames(rng: np.random.Generator, num_steps: int, size: int) -> np.ndarray:
     """(T, S, S, 3) uint8: a smooth random field drifting one pixel per step, plus noise."""
     coarse = rng.uniform(0, 255, (size // 16 + 2, (size + num_steps) // 16 + 2, 3)).astype(np.uint8)
@@ -64,7 +58,7 @@ def synthetic_episode(episode_id: int, num_steps: int, image_size: int, seed: in
     rng = np.random.default_rng([seed, episode_id])
     static, wrist = textured_frames(rng, num_steps, image_size), textured_frames(rng, num_steps, image_size)
     images = list(static) + list(wrist)
-    encoded = list(pool.map(jpeg, images)) if pool else [jpeg(x) for x in images]
+    encoded = list(pool.map(encode_jpeg, images)) if pool else [encode_jpeg(x) for x in images]
     actions = np.clip(np.cumsum(rng.normal(0, 0.1, (num_steps, 7)), axis=0), -1, 1).astype(np.float32)
     actions[:, 6] = np.where(np.arange(num_steps) < num_steps // 2, 1.0, -1.0)
     pose = np.cumsum(rng.normal(0, 0.01, (num_steps, 6)), axis=0)

@@ -1,0 +1,168 @@
+"""`seer-jax bench data`: windows/s of the full pipeline on a synthetic RLDS set generated here.
+
+The set has the playtable schema with textured 224x224 JPEG views (`data_pipelines.synthetic`). The
+measured figure is the iterator's steady-state rate: K=10, L=13-frame windows, both views decoded,
+resized, random-shift augmented and batched, action chunks normalised, counted over whole batches
+after warm-up batches. For diagnosis it also times the two stages alone: decoding trajectories
+(frames/s) and assembling batches from a filled pool (windows/s). Results go to a JSON file with the
+machine, versions, configuration and git commit.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.metadata
+import json
+import os
+import platform
+import shutil
+import subprocess
+import tempfile
+import time
+from dataclasses import replace
+
+DEFAULT_OUT = "experiments/results/data_throughput.json"
+
+
+def _version(pkg: str) -> str | None:
+    try:
+        return importlib.metadata.version(pkg)
+    except importlib.metadata.PackageNotFoundError:
+        return None
+
+
+def _cpu_model() -> str:
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def _git_commit() -> str:
+    try:
+        root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+        out = subprocess.run(["git", "-C", root, "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10)
+        dirty = subprocess.run(["git", "-C", root, "status", "--porcelain", "--", "data_pipelines"],
+                               capture_output=True, text=True, timeout=10).stdout.strip()
+        return out.stdout.strip() + ("+dirty(data_pipelines)" if dirty else "") if out.returncode == 0 else "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def _config(args):
+    from seer_jax.config import get_preset
+
+    cfg = get_preset("seer")
+    model = replace(cfg.model, seq_len=args.seq_len, image_size=args.image_size)
+    data = replace(cfg.data, window=args.window, shuffle_buffer=args.shuffle_buffer)
+    return replace(cfg, model=model, data=data)
+
+
+def run(args) -> dict:
+    """Generate the set, measure, return (and write) the result dict."""
+    from data_pipelines.loader import from_directory
+    from data_pipelines.source_tfds import TfdsSource
+    from data_pipelines.synthetic import write_synthetic
+
+    workers = args.workers or os.cpu_count()
+    root = args.data_dir or tempfile.mkdtemp(prefix="seer_bench_")
+    name = f"bench_{args.episodes}x{args.steps}_{args.image_size}"
+    t0 = time.perf_counter()
+    if not os.path.exists(os.path.join(root, name)):
+        write_synthetic(root, name, args.episodes, args.steps, args.image_size, seed=0, workers=workers,
+                        num_shards=max(1, min(args.episodes, 2 * workers)))
+    gen_s = time.perf_counter() - t0
+    cfg = _config(args)
+    path = os.path.join(root, name)
+    result: dict = {"generate_s": round(gen_s, 2)}
+    try:
+        # Stage 1: decoding trajectories alone (frames/s, both views).
+        src = TfdsSource(path, image_size=args.image_size, pads=(cfg.data.rgb_pad, cfg.data.gripper_pad),
+                         num_workers=workers)
+        t0, frames = time.perf_counter(), 0
+        for item in src.read(src.positions):
+            frames += len(item.trajectory)
+        result["decode_frames_per_s"] = round(frames / (time.perf_counter() - t0), 1)
+        # The whole iterator, steady state.
+        it = from_directory(path, cfg, batch_size=args.batch, process_index=0, process_count=1,
+                            num_workers=workers)
+        for _ in range(args.warmup_batches):
+            next(it)
+        t0, windows, batches = time.perf_counter(), 0, 0
+        while time.perf_counter() - t0 < args.seconds or batches < 2:
+            windows += len(next(it)["instruction"])
+            batches += 1
+        elapsed = time.perf_counter() - t0
+        result.update(windows_per_s=round(windows / elapsed, 1), windows=windows, batches=batches,
+                      elapsed_s=round(elapsed, 2), counts=it.counts())
+        # Stage 2: assembling batches from the filled pool, with refills off (no decoding while timed).
+        it._stop()
+        pool = it.pools[0]
+        pool._fill()
+        pool.capacity = 0
+        built = max(0, min(20, sum(e.left for e in pool.entries) // args.batch - 1))
+        t0 = time.perf_counter()
+        for _ in range(built):
+            it._build()
+        result["assemble_windows_per_s"] = round(built * args.batch / (time.perf_counter() - t0), 1) if built else None
+        it.close()
+    finally:
+        if not args.keep and not args.data_dir:
+            shutil.rmtree(root, ignore_errors=True)
+    report = {
+        "benchmark": "seer-jax bench data",
+        "device": {"cpu_count": os.cpu_count(), "workers": workers, "cpu": _cpu_model(),
+                   "platform": platform.platform(), "python": platform.python_version()},
+        "versions": {p: _version(p) for p in ("numpy", "tensorflow", "tensorflow-cpu", "tensorflow-datasets",
+                                              "pillow", "jax")},
+        "config": {"seq_len": args.seq_len, "window": args.window, "image_size": args.image_size,
+                   "views": 2, "batch": args.batch, "episodes": args.episodes, "steps": args.steps,
+                   "seconds": args.seconds, "warmup_batches": args.warmup_batches,
+                   "shuffle_buffer": args.shuffle_buffer, "rgb_pad": cfg.data.rgb_pad,
+                   "gripper_pad": cfg.data.gripper_pad, "shift_mode": cfg.data.shift_mode,
+                   "normalization": cfg.data.normalization},
+        "git_commit": _git_commit(),
+        "result": result,
+    }
+    if args.out:
+        os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
+        with open(args.out, "w") as f:
+            json.dump(report, f, indent=1)
+    return report
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", default=DEFAULT_OUT, help=f"JSON result path (default {DEFAULT_OUT})")
+    p.add_argument("--episodes", type=int, default=48, help="synthetic episodes")
+    p.add_argument("--steps", type=int, default=100, help="steps per episode")
+    p.add_argument("--image-size", type=int, default=224)
+    p.add_argument("--seq-len", type=int, default=10, help="K")
+    p.add_argument("--window", type=int, default=13, help="L frames per window (K + n)")
+    p.add_argument("--batch", type=int, default=64, help="windows per batch")
+    p.add_argument("--seconds", type=float, default=30.0, help="measuring time after warm-up")
+    p.add_argument("--warmup-batches", type=int, default=3)
+    p.add_argument("--shuffle-buffer", type=int, default=10_000, help="pool size in frames")
+    p.add_argument("--workers", type=int, default=0, help="threads for decoding and batching (0 = all cores)")
+    p.add_argument("--data-dir", default=None, help="generate (or reuse) the set here instead of a temp dir")
+    p.add_argument("--keep", action="store_true", help="keep the generated temp set")
+
+
+def _main(args) -> int:
+    report = run(args)
+    r = report["result"]
+    print(f"{r['windows_per_s']} windows/s on {report['device']['workers']} workers "
+          f"(decode {r['decode_frames_per_s']} frames/s, assemble {r['assemble_windows_per_s']} windows/s); "
+          f"wrote {args.out}")
+    return 0
+
+
+def add_parser(subparsers) -> argparse.ArgumentParser:
+    """Adds `data` to `seer-jax bench`'s subcommands."""
+    p = subparsers.add_parser("data", help="data pipeline windows/s on a synthetic RLDS set")
+    add_arguments(p)
+    p.set_defaults(func=_main)
+    return p

@@ -1,0 +1,109 @@
+"""`seer-jax data ...`: stats, convert-libero, convert-calvin, inspect, build-sim.
+
+(`seer-jax bench data` lives in `data_pipelines.bench`.)
+"""
+
+from __future__ import annotations
+
+
+def _stats(args) -> int:
+    from data_pipelines import stats
+    from data_pipelines.source_tfds import TfdsSource
+
+    src = TfdsSource(args.dataset, args.data_dir, args.split, images=False, skip_bad=args.skip_bad)
+    result = stats.compute(src, max_samples=args.max_samples)
+    path = stats.save(result, args.out or stats.default_path(src.builder_dir, src.spec.name, src.split))
+    print(f"{result['num_episodes']} episodes, {result['num_transitions']} transitions; filtered "
+          f"{result['filtered']}, skipped {result['skipped_bad']} bad; wrote {path}")
+    return 0
+
+
+def _convert_libero(args) -> int:
+    from data_pipelines.convert_libero import convert_libero
+
+    path = convert_libero(args.hdf5_dir, args.out, args.name, args.reference_orientation, args.overwrite)
+    print(f"wrote {path}")
+    return 0
+
+
+def _convert_calvin(args) -> int:
+    from data_pipelines.convert_calvin import convert_calvin
+
+    for path in convert_calvin(args.dir, args.out, args.name, args.play, args.except_lang_idx, args.overwrite):
+        print(f"wrote {path}")
+    return 0
+
+
+def _inspect(args) -> int:
+    from data_pipelines.inspect_data import run
+
+    run(args.path, args.data_dir, args.split, args.image_size, args.window, args.seq_len,
+        None if args.episodes == 0 else args.episodes, args.windows, args.sheet, args.json)
+    return 0
+
+
+def _add_build_sim(sub) -> None:
+    try:
+        from seer_jax.envs.build_data import add_parser
+    except ImportError as e:
+        reason = str(e)
+
+        def missing(args) -> int:
+            print(f"seer-jax data build-sim needs the MJX playtable (the sim extra: pip install 'seer-jax[sim]'); "
+                  f"import failed: {reason}")
+            return 2
+
+        p = sub.add_parser("build-sim", help="build MJX playtable demonstrations (needs the sim extra)")
+        p.set_defaults(func=missing)
+        return
+    add_parser(sub)
+
+
+def register(subparsers, name: str, help_text: str) -> None:
+    parser = subparsers.add_parser(name, help=help_text, description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="data_command", metavar="SUBCOMMAND")
+    parser.set_defaults(func=lambda args: parser.print_help() or 2)
+
+    p = sub.add_parser("stats", help="normalization statistics of a dataset (JSON beside the data)")
+    p.add_argument("dataset", help="builder dir, dataset dir or name under --data-dir; 'PATH@SPEC' names the "
+                                   "standardize function")
+    p.add_argument("--data-dir", default=None)
+    p.add_argument("--split", default="train")
+    p.add_argument("--out", default=None, help="JSON path (default: beside the data, else ~/.cache/seer_jax/stats)")
+    p.add_argument("--max-samples", type=int, default=2_000_000, help="transitions kept for the quantiles")
+    p.add_argument("--skip-bad", action="store_true", help="skip (and count) bad episodes instead of stopping")
+    p.set_defaults(func=_stats)
+
+    p = sub.add_parser("convert-libero", help="LIBERO *_demo.hdf5 files -> RLDS")
+    p.add_argument("hdf5_dir")
+    p.add_argument("out", help="TFDS data dir to write into")
+    p.add_argument("--name", default=None, help="dataset name (default: the HDF5 folder's name)")
+    p.add_argument("--reference-orientation", action="store_true",
+                   help="store the reference's axis-angle-read-as-Euler orientation instead of true Euler")
+    p.add_argument("--overwrite", action="store_true")
+    p.set_defaults(func=_convert_libero)
+
+    p = sub.add_parser("convert-calvin", help="a CALVIN split folder (episode_*.npz) -> RLDS")
+    p.add_argument("dir", help="e.g. task_ABC_D/training")
+    p.add_argument("out", help="TFDS data dir to write into")
+    p.add_argument("--name", default=None, help="dataset name (default: calvin for 'training', else calvin_<dir>)")
+    p.add_argument("--play", choices=("outside", "all", "none"), default="outside",
+                   help="language-free play segments: frames outside annotations (default), whole recordings, none")
+    p.add_argument("--except-lang-idx", default=None, help="take play segments from this (N, 2) .npy instead")
+    p.add_argument("--overwrite", action="store_true")
+    p.set_defaults(func=_convert_calvin)
+
+    p = sub.add_parser("inspect", help="schema, counts, ranges and a contact sheet of windows")
+    p.add_argument("path")
+    p.add_argument("--data-dir", default=None)
+    p.add_argument("--split", default="train")
+    p.add_argument("--episodes", type=int, default=200, help="episodes to scan (0 = all)")
+    p.add_argument("--windows", type=int, default=4, help="windows on the contact sheet")
+    p.add_argument("--window", type=int, default=13, help="L frames per window")
+    p.add_argument("--seq-len", type=int, default=10, help="K: frames the model reads (green border)")
+    p.add_argument("--image-size", type=int, default=224)
+    p.add_argument("--sheet", default="windows.png", help="contact sheet PNG path ('' = none)")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.set_defaults(func=_inspect)
+
+    _add_build_sim(sub)
