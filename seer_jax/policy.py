@@ -369,8 +369,8 @@ class Policy:
         if state.shape != (n, self.state_dim) or not np.issubdtype(state.dtype, np.number):
             raise ObservationError(f"state must be numbers ({n}, {self.state_dim}), got {state.dtype} {state.shape}")
         if not np.all(np.isfinite(state)):
-            bad = np.argwhere(~np.isfinite(state))[0]
-            raise ObservationError(f"state has a non-finite value {state[tuple(bad)]} at (world, dim) {tuple(bad)}")
+            bad = tuple(int(i) for i in np.argwhere(~np.isfinite(state))[0])
+            raise ObservationError(f"state has a non-finite value {state[bad]} at (world, dim) {bad}")
         out["state"] = jnp.asarray(state, jnp.float32)
         instr = obs["instruction"]
         if isinstance(instr, str) or len(instr) != n or not all(isinstance(t, str) for t in instr):

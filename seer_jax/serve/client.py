@@ -9,6 +9,7 @@
 
 from __future__ import annotations
 
+import contextlib
 from typing import Any, Mapping
 
 from websockets.sync.client import connect
@@ -24,7 +25,9 @@ class PolicyClient:
     def __init__(self, host: str = "127.0.0.1", port: int = 8000, *, open_timeout: float = 30.0,
                  max_size: int | None = None):
         self.uri = host if host.startswith("ws") else f"ws://{host}:{port}"
-        self._ws = connect(self.uri, compression=None, max_size=max_size, open_timeout=open_timeout)
+        self._stack = contextlib.ExitStack()  # holds the connection's context (websockets >= 17 wants one)
+        self._ws = self._stack.enter_context(connect(self.uri, compression=None, max_size=max_size,
+                                                     open_timeout=open_timeout))
         self.metadata: dict = wire.unpackb(self._ws.recv())
         self._reset_next = False
 
@@ -45,7 +48,7 @@ class PolicyClient:
         return wire.unpackb(reply)
 
     def close(self) -> None:
-        self._ws.close()
+        self._stack.close()
 
     def __enter__(self) -> "PolicyClient":
         return self
