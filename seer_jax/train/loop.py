@@ -1,0 +1,210 @@
+"""The training loop: set up (mesh, state, data), step, log, validate, checkpoint, resume.
+
+Run directory (`out_dir`):
+  config.json       the run's config (also saved in every checkpoint)
+  init_report.json  what `train.init_from` copied, reset, sliced, and found missing or unexpected
+  checkpoints/      Orbax steps (see `seer_jax.train.checkpoint`)
+  metrics.jsonl, tb/  (see `seer_jax.train.logger`)
+
+Resume (`resume=True`): the latest complete checkpoint gives params, optimizer state, step, RNG and the data
+iterator's position, so the run continues with exactly the updates and batches an uninterrupted run makes.
+Its saved config is used; a config given now may differ from it only in operational fields (logging,
+evaluation and checkpoint frequency, retention). Without a checkpoint, `resume=True` starts afresh; with
+one, `resume=False` refuses to overwrite it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from pathlib import Path
+from typing import Callable
+
+import jax
+
+from seer_jax import parallel
+from seer_jax.config import Config, to_dict, to_json
+from seer_jax.train import checkpoint as ckpt
+from seer_jax.train.data import GlobalBatches, per_host_batch_size
+from seer_jax.train.init import format_report, init_from
+from seer_jax.train.logger import RunLogger
+from seer_jax.train.optimizer import make_optimizer
+from seer_jax.train.panels import foresight_panel
+from seer_jax.train.state import abstract_state, fresh_params, init_state, state_from_checkpoint, state_shardings
+from seer_jax.train.step import make_eval_step, make_predict, make_train_step
+from seer_jax.train.text import InstructionTokenizer
+
+# Fields a resumed run may change: they do not affect what is computed.
+OPERATIONAL = {"train": ("log_every", "eval_every", "checkpoint_every", "keep_last", "keep_every")}
+
+# (config, split, batch_size, process_index, process_count, seed) -> per-host iterator with state()/restore()
+SourceFactory = Callable[..., object]
+EvalHook = Callable[[dict, Config, int], dict]
+
+
+class TrainError(RuntimeError):
+    pass
+
+
+def resume_config(saved: Config, given: Config) -> Config:
+    """The saved config with the operational fields of `given`; any other difference is an error."""
+    merged = saved
+    for section, fields in OPERATIONAL.items():
+        merged = dataclasses.replace(merged, **{section: dataclasses.replace(
+            getattr(merged, section), **{f: getattr(getattr(given, section), f) for f in fields})})
+    a, b = to_dict(merged), to_dict(given)
+    diffs = [f"{s}.{k}: checkpoint {a[s][k]!r}, given {b[s][k]!r}"
+             for s in a if isinstance(a[s], dict) for k in a[s] if a[s][k] != b[s][k]]
+    if a["name"] != b["name"]:
+        diffs.insert(0, f"name: checkpoint {a['name']!r}, given {b['name']!r}")
+    if diffs:
+        raise TrainError("--resume with a config that differs from the checkpoint's:\n  " + "\n  ".join(diffs)
+                         + "\nresume with the same preset and overrides, or start a new --out directory")
+    return merged
+
+
+def _sharded_targets(abstract, shardings):
+    return jax.tree.map(lambda a, s: jax.ShapeDtypeStruct(a.shape, a.dtype, sharding=s), abstract, shardings)
+
+
+def _load_init_params(cfg: Config, mesh, fresh_shardings_fn, logger: RunLogger, run_dir: Path) -> dict:
+    """Fresh params updated from `train.init_from` (see `seer_jax.train.init`); the report is logged and saved."""
+    root, step = ckpt.resolve(cfg.train.init_from)
+    with ckpt.CheckpointManager(root, read_only=True) as manager:
+        step = manager._step(step)
+        meta = manager.array_metadata(step, "params")
+        abstract = jax.tree.map(lambda m: jax.ShapeDtypeStruct(m.shape, m.dtype), meta)
+        loaded = manager.restore(step, shardings=parallel.shardings_for(abstract, mesh))
+    fresh = fresh_shardings_fn()
+    params, report = init_from(fresh, loaded["params"], cfg.train, source=f"{root}/{step}")
+    report["source_config"] = loaded["config"].name
+    logger.message(format_report(report))
+    if jax.process_index() == 0:
+        (run_dir / "init_report.json").write_text(json.dumps(report, indent=2))
+    return params
+
+
+def open_source(cfg: Config, split: str, batch_size: int, process_index: int, process_count: int, seed: int):
+    """The data source for `cfg.data.datasets`: "synthetic" (in memory), else the data pipelines."""
+    if tuple(cfg.data.datasets) == ("synthetic",):
+        from seer_jax.train.synthetic import SyntheticSource
+
+        return SyntheticSource(cfg, batch_size, seed=seed + (0 if split == "train" else 1),
+                               process_index=process_index, process_count=process_count)
+    if not cfg.data.datasets and not cfg.data.mixture:
+        raise TrainError("no training data: give --data DIR... (or --data synthetic)")
+    try:
+        from data_pipelines import make_iterator
+    except ImportError as e:
+        raise TrainError(f"the data pipelines cannot be imported ({e}); install seer-jax[data]") from e
+    return make_iterator(cfg, split=split, batch_size=batch_size, process_index=process_index,
+                         process_count=process_count, seed=seed)
+
+
+def _norm_stats(source):
+    stats = getattr(source, "norm_stats", None)
+    return stats() if callable(stats) else stats
+
+
+def train(cfg: Config, out_dir: str | Path, *, resume: bool = False, stop_at: int | None = None,
+          make_source: SourceFactory = open_source, tokenizer: Callable | None = None,
+          eval_hook: EvalHook | None = None, sim_eval_every: int | None = None, eval_batches: int = 4,
+          progress: bool = True, tensorboard: bool = True) -> dict:
+    """Train `cfg` into `out_dir`; returns {"step", "train": last train metrics, "val": last val metrics}."""
+    run_dir = Path(out_dir).expanduser().absolute()
+    t = cfg.train
+    mesh = parallel.mesh_from_config(t)
+    manager = ckpt.CheckpointManager(run_dir / "checkpoints", keep_last=t.keep_last, keep_every=t.keep_every)
+    latest = manager.latest_step()
+    if latest is not None and not resume:
+        raise TrainError(f"{run_dir} already holds checkpoints (latest step {latest}): pass --resume to continue "
+                         f"it, or choose a new --out directory")
+    if latest is not None:
+        cfg = resume_config(manager.restore(latest, load_params=False)["config"], cfg)
+        t = cfg.train
+    optimizer = make_optimizer(t)
+    abstract = abstract_state(cfg, optimizer)
+    shardings = state_shardings(abstract, mesh)
+    per_host = per_host_batch_size(cfg)
+    start = latest or 0
+    stop = min(t.total_steps, stop_at if stop_at is not None else t.total_steps)
+    logger = RunLogger(run_dir, t.total_steps, start, t.batch_size, progress=progress, tensorboard=tensorboard)
+    if jax.process_index() == 0:
+        (run_dir / "config.json").write_text(to_json(cfg))
+    logger.message(f"mesh {dict(mesh.shape)} over {jax.device_count()} devices, {jax.process_count()} processes; "
+                   f"batch {t.batch_size} = {t.grad_accum} x {t.batch_size // t.grad_accum}")
+
+    data_state = None
+    if latest is not None:
+        targets = _sharded_targets(abstract, shardings)
+        got = manager.restore(latest, shardings={**shardings.params, **shardings.frozen},
+                              train_state_target={"opt_state": targets.opt_state, "step": targets.step,
+                                                  "rng": targets.rng})
+        state, data_state = state_from_checkpoint(got["params"], got["train_state"]), got["data_state"]
+        logger.message(f"resumed from {manager.directory}/{latest}")
+    elif t.init_from:
+        fresh = lambda: fresh_params(cfg, shardings)
+        state = init_state(cfg, optimizer, shardings, _load_init_params(cfg, mesh, fresh, logger, run_dir))
+    else:
+        state = init_state(cfg, optimizer, shardings)
+
+    tokenize = InstructionTokenizer(tokenizer, cfg.model.text_context)
+    pi, pc = jax.process_index(), jax.process_count()
+    source = make_source(cfg, "train", per_host, pi, pc, cfg.data.seed)
+    batches = GlobalBatches(source, cfg, mesh, tokenize)
+    if data_state is not None:
+        batches.restore(data_state)
+    norm_stats = _norm_stats(source)
+    train_step = make_train_step(cfg, mesh, optimizer, shardings)
+    val = val_start = eval_step = predict = None
+    if t.eval_every:
+        val = GlobalBatches(make_source(cfg, "val", per_host, pi, pc, cfg.data.seed), cfg, mesh, tokenize)
+        val_start = val.state()
+        eval_step, predict = make_eval_step(cfg, mesh, shardings), make_predict(cfg, mesh, shardings)
+    sim_every = sim_eval_every or t.eval_every
+
+    def save(step: int):
+        params, train_state = state.checkpoint_items()
+        manager.save(step, params, cfg, train_state=train_state, data_state=batches.state(), norm_stats=norm_stats)
+
+    result = {"step": start, "train": None, "val": None}
+    try:
+        for step in range(start, stop):
+            state, metrics = train_step(state, next(batches))
+            done = step + 1
+            if done % t.log_every == 0 or done == stop:
+                result["train"] = logger.train(done, metrics)
+                if not math.isfinite(result["train"]["total"]):
+                    raise TrainError(f"the loss is {result['train']['total']} at step {done}; last metrics "
+                                     f"{result['train']} (the last checkpoint is kept; not saving this state)")
+            if val is not None and done % t.eval_every == 0:
+                result["val"] = validate(state, val, val_start, eval_step, predict, eval_batches, cfg, logger, done)
+            if eval_hook is not None and sim_every and done % sim_every == 0:
+                logger.scalars(done, "sim", eval_hook(state.full_params(), cfg, done))
+            if done % t.checkpoint_every == 0 or done == stop:
+                save(done)
+            result["step"] = done
+    finally:
+        manager.close()
+        logger.close()
+    return result
+
+
+def validate(state, val: GlobalBatches, val_start, eval_step, predict, num_batches: int, cfg: Config,
+             logger: RunLogger, step: int) -> dict:
+    """Mean loss terms over the first `num_batches` validation batches, and a foresight panel."""
+    val.restore(val_start)
+    sums, first = {}, None
+    for i in range(num_batches):
+        batch = next(val)
+        first = batch if first is None else first
+        for k, v in jax.device_get(eval_step(state, batch)).items():
+            sums[k] = sums.get(k, 0.0) + float(v)
+    record = logger.scalars(step, "val", {k: v / num_batches for k, v in sums.items()})
+    if cfg.train.loss_image:
+        foresight, frames = jax.device_get(predict(state, {k: v[0] for k, v in first.items()}))
+        logger.image(step, "foresight/input_target_predicted", foresight_panel(foresight[None], frames[None], cfg))
+    return record
+
+

@@ -1,0 +1,132 @@
+"""The jit-compiled train and eval steps.
+
+A step takes the state and a global batch whose arrays are shaped (accum, micro, ...) and sharded on the
+micro-batch axis over ("data", "fsdp") (`seer_jax.train.data` builds it). It scans over the `accum`
+micro-batches, differentiating the loss only with respect to the trainable half of the parameters, so no
+backward pass runs through the frozen encoders, averages the gradients, clips (once, on the effective-batch
+gradient, or after every micro-batch with `train.clip_per_microbatch`, as the reference) and applies AdamW.
+
+Randomness is a function of (run key, step): step key = fold_in(key, step), micro-batch i takes
+fold_in(step key, i) and splits it into the dropout key and the pretraining [FRS]-drop mask key. So a
+resumed run draws exactly what an uninterrupted one does.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import optax
+from jax.sharding import NamedSharding, PartitionSpec as P
+
+from seer_jax import parallel
+from seer_jax.config import Config
+from seer_jax.losses import model_inputs, seer_loss
+from seer_jax.model.attention_mask import mask_for
+from seer_jax.model.seer import Seer
+from seer_jax.train.optimizer import lr_schedule
+from seer_jax.train.state import TrainState, training_model_config
+
+def global_norm(tree) -> jax.Array:
+    return jnp.sqrt(sum(jnp.sum(jnp.square(x.astype(jnp.float32))) for x in jax.tree.leaves(tree)))
+
+
+MODEL_KEYS = ("frames", "frame_mask", "state", "actions", "action_mask", "text_tokens")
+
+
+def _forward(model: Seer, params, micro, mask, train: bool, key, foresight: bool):
+    images, state = model_inputs(micro, model.cfg)
+    rngs = {"dropout": key} if train else {}
+    return model.apply({"params": params}, images, state, text_tokens=micro["text_tokens"], mask=mask,
+                       deterministic=not train, foresight=foresight, rngs=rngs)
+
+
+def make_loss_fn(cfg: Config, mesh) -> Callable:
+    """loss(trainable, frozen, micro, key, train) -> (total, terms) for one micro-batch."""
+    mcfg = training_model_config(cfg)
+    model = Seer(mcfg)
+    tcfg = cfg.train
+    foresight = tcfg.loss_image
+    batch_spec = NamedSharding(mesh, P(parallel.BATCH_AXES))
+
+    def loss(trainable, frozen, micro, key, train: bool):
+        micro = {k: jax.lax.with_sharding_constraint(micro[k], batch_spec) for k in MODEL_KEYS}
+        dropout_key, mask_key = jax.random.split(key)
+        mask = mask_for(mcfg, tcfg.phase, train, mask_key)
+        out = _forward(model, {**trainable, **frozen}, micro, mask, train, dropout_key, foresight)
+        return seer_loss(out, micro, mcfg, tcfg, cfg.data.future_steps, cfg.data.pad_mask)
+
+    return loss
+
+
+def batch_shardings(mesh) -> NamedSharding:
+    """Sharding of every (accum, micro, ...) batch array."""
+    return parallel.batch_sharding(mesh, batch_axis=1)
+
+
+def make_train_step(cfg: Config, mesh, optimizer: optax.GradientTransformation, shardings: TrainState):
+    """jit(step)(state, batch) -> (state, metrics); the state's buffers are donated."""
+    tcfg = cfg.train
+    loss = make_loss_fn(cfg, mesh)
+    grad_fn = jax.value_and_grad(lambda p, f, m, k: loss(p, f, m, k, True), has_aux=True)
+    schedule = lr_schedule(tcfg)
+    clip_each = tcfg.clip_per_microbatch and tcfg.grad_clip > 0
+
+    def clip(tree):
+        norm = global_norm(tree)
+        scale = jnp.minimum(1.0, tcfg.grad_clip / jnp.maximum(norm, 1e-30))
+        return jax.tree.map(lambda g: g * scale, tree)
+
+    def step(state: TrainState, batch: dict):
+        accum = batch["frames"].shape[0]
+        step_key = jax.random.fold_in(jax.random.wrap_key_data(state.rng), state.step)
+
+        def micro_step(carry, xs):
+            grads, i = carry
+            (_, terms), g = grad_fn(state.params, state.frozen, xs, jax.random.fold_in(step_key, i))
+            grads = jax.tree.map(lambda a, b: a + b / accum, grads, g)
+            if clip_each:  # the reference clips the partially accumulated gradient after every backward
+                grads = clip(grads)
+            return (grads, i + 1), terms
+
+        zeros = jax.tree.map(jnp.zeros_like, state.params)
+        (grads, _), terms = jax.lax.scan(micro_step, (zeros, jnp.zeros((), jnp.int32)),
+                                         {k: batch[k] for k in MODEL_KEYS})
+        grad_norm = global_norm(grads)
+        updates, opt_state = optimizer.update(grads, state.opt_state, state.params)
+        params = optax.apply_updates(state.params, updates)
+        metrics = {k: v.mean() for k, v in terms.items()}
+        metrics.update(grad_norm=grad_norm, lr=schedule(state.step))
+        new = state.replace(step=state.step + 1, params=params, opt_state=opt_state)
+        return new, metrics
+
+    return jax.jit(step, in_shardings=(shardings, batch_shardings(mesh)),
+                   out_shardings=(shardings, parallel.replicated(mesh)), donate_argnums=(0,))
+
+
+def make_eval_step(cfg: Config, mesh, shardings: TrainState):
+    """jit(eval)(state, batch) -> mean loss terms, deterministic (no dropout, no random mask)."""
+    loss = make_loss_fn(cfg, mesh)
+
+    def evaluate(state: TrainState, batch: dict):
+        key = jax.random.key(0)  # unused: deterministic forward
+        terms = jax.lax.map(lambda m: loss(state.params, state.frozen, m, key, False)[1],
+                            {k: batch[k] for k in MODEL_KEYS})
+        return {k: v.mean() for k, v in terms.items()}
+
+    return jax.jit(evaluate, in_shardings=(shardings, batch_shardings(mesh)), out_shardings=parallel.replicated(mesh))
+
+
+def make_predict(cfg: Config, mesh, shardings: TrainState):
+    """jit(predict)(state, micro) -> (foresight, frames) of the first sample of a (micro, ...) batch,
+    deterministic, replicated so that every process can read them."""
+    model = Seer(training_model_config(cfg))
+    mask = mask_for(model.cfg, cfg.train.phase, False)
+
+    def predict(state: TrainState, micro: dict):
+        out = _forward(model, state.full_params(), micro, mask, False, None, True)
+        return out["foresight"][0], micro["frames"][0]
+
+    return jax.jit(predict, in_shardings=(shardings, parallel.batch_sharding(mesh)),
+                   out_shardings=parallel.replicated(mesh))
