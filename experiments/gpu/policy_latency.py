@@ -1,0 +1,199 @@
+"""Latency of one policy step at B=1, with and without history caching, direct and through the server.
+
+  python experiments/gpu/policy_latency.py --out experiments/results/policy_latency_h100.json
+
+Random-init weights of the preset (default `seer`: K=10, two 224 px views). Measured, each after warm-up
+steps that fill the history and compile:
+  jit_*      the pure jitted step on device-resident inputs, timed to `block_until_ready`
+  direct_*   `Policy.step` from numpy observations to numpy actions (host transfers included)
+  server_*   `PolicyClient.infer` round trips to a `PolicyServer` on 127.0.0.1 (msgpack, websocket, policy);
+             server_cached serves a `seer-jax export` (the deployed path), server_uncached a Flax policy
+`cached` encodes only the newest frame; `uncached` re-encodes the whole window each step (the reference).
+The JSON (device, versions, config, git commit) is rewritten after every section, so a cut-short run
+keeps what it measured.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from seer_jax.config import get_preset, to_dict
+from seer_jax.export import export_policy
+from seer_jax.model.seer import init_params
+from seer_jax.policy import Policy, init_cache, jitted_step, norm_arrays
+from seer_jax.serve.client import PolicyClient
+from seer_jax.serve.runtime import load_export
+from seer_jax.serve.server import PolicyServer
+
+PROMPT = "open the drawer"
+
+
+def stats(ms: list[float]) -> dict:
+    a = np.asarray(ms)
+    return {"n": int(a.size), "p50_ms": float(np.percentile(a, 50)), "p99_ms": float(np.percentile(a, 99)),
+            "mean_ms": float(a.mean()), "min_ms": float(a.min()), "max_ms": float(a.max())}
+
+
+def timed(fn, warmup: int, steps: int) -> list[float]:
+    for _ in range(warmup):
+        fn()
+    out = []
+    for _ in range(steps):
+        t0 = time.perf_counter()
+        fn()
+        out.append((time.perf_counter() - t0) * 1e3)
+    return out
+
+
+def versions() -> dict:
+    import flax
+    import jaxlib
+    import msgpack
+    import websockets
+
+    return {"python": platform.python_version(), "jax": jax.__version__, "jaxlib": jaxlib.__version__,
+            "flax": flax.__version__, "numpy": np.__version__, "websockets": websockets.__version__,
+            "msgpack": ".".join(map(str, msgpack.version))}
+
+
+def git_commit() -> str | None:
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).parent, capture_output=True,
+                             text=True, timeout=10)
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=Path(__file__).parent,
+                               capture_output=True, text=True, timeout=10).stdout.strip()
+    except (OSError, subprocess.TimeoutExpired):
+        return None
+    return (out.stdout.strip() + ("-dirty" if dirty else "")) or None
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", required=True, help="JSON file to write")
+    ap.add_argument("--preset", default="seer")
+    ap.add_argument("--steps", type=int, default=300, help="timed steps per measurement")
+    ap.add_argument("--server-steps", type=int, default=200, help="timed round trips per server measurement")
+    ap.add_argument("--no-server", action="store_true", help="skip the server measurements")
+    ap.add_argument("--budget-s", type=float, default=200.0,
+                    help="sections not started by this many seconds are recorded as skipped")
+    args = ap.parse_args(argv)
+
+    t_start = time.perf_counter()
+    cfg = get_preset(args.preset)
+    m = cfg.model
+    warmup = m.seq_len + 5  # fills the history, compiles
+    dev = jax.devices()[0]
+    report = {"benchmark": "policy_latency", "device": {"platform": dev.platform, "kind": dev.device_kind,
+                                                        "count": jax.device_count()},
+              "versions": versions(), "git_commit": git_commit(), "preset": args.preset, "config": to_dict(cfg),
+              "batch": 1, "history": m.seq_len, "image_size": m.image_size, "steps": args.steps,
+              "server_steps": args.server_steps, "weights": "random init (seed 0)", "results": {},
+              "goal": "direct cached p50 <= 3 ms (the PyTorch reference: 29.5 ms on an H200, re-encoding 10 frames)"}
+    out_path = Path(args.out)
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+
+    def over_budget(section: str) -> bool:
+        if time.perf_counter() - t_start <= args.budget_s:
+            return False
+        save(section, {"skipped": f"over the {args.budget_s:.0f} s budget"})
+        return True
+
+    def save(section: str, value) -> None:
+        report["results"][section] = value
+        report["elapsed_s"] = round(time.perf_counter() - t_start, 1)
+        out_path.write_text(json.dumps(report, indent=2))
+        print(f"[{report['elapsed_s']:7.1f} s] {section}: {json.dumps(value)}", flush=True)
+
+    params = jax.device_put(init_params(m, jax.random.key(0)), dev)
+    jax.block_until_ready(params)
+    table = {PROMPT: np.random.default_rng(0).normal(size=m.text_embed_dim).astype(np.float32)}
+    rng = np.random.default_rng(0)
+    s = m.image_size
+    frames = [{"rgb_static": rng.integers(0, 256, (1, s, s, 3), dtype=np.uint8),
+               "rgb_gripper": rng.integers(0, 256, (1, s, s, 3), dtype=np.uint8),
+               "state": rng.normal(size=(1, m.state_dim)).astype(np.float32), "instruction": [PROMPT]}
+              for _ in range(16)]
+    save("setup", {"init_s": round(time.perf_counter() - t_start, 1)})
+
+    # pure jitted step on device-resident inputs
+    norm = jax.device_put(norm_arrays(None), dev)
+    for cached in (True, False):
+        if over_budget(f"jit_{'cached' if cached else 'uncached'}"):
+            continue
+        step = jitted_step(m, cached, False, cfg.eval.ensembling_temp)
+        state = {"cache": jax.device_put(init_cache(m, 1, cached), dev), "i": 0}
+        dev_inputs = [jax.device_put({"rgb_static": f["rgb_static"], "rgb_gripper": f["rgb_gripper"],
+                                      "state": f["state"], "text": table[PROMPT][None],
+                                      "reset": np.zeros(1, bool)}, dev) for f in frames]
+
+        def jit_step():
+            out, state["cache"] = step(params, norm, state["cache"], dev_inputs[state["i"] % len(dev_inputs)])
+            state["i"] += 1
+            jax.block_until_ready(out["actions"])
+
+        save(f"jit_{'cached' if cached else 'uncached'}", stats(timed(jit_step, warmup, args.steps)))
+
+    # the Policy API from numpy to numpy
+    for cached in (True, False):
+        if over_budget(f"direct_{'cached' if cached else 'uncached'}"):
+            continue
+        policy = Policy.from_params(params, cfg, num_worlds=1, cache_history=cached, tokenizer=None,
+                                    instruction_features=table, temporal_ensembling=False,
+                                    image_shapes={"rgb_static": (s, s), "rgb_gripper": (s, s)})
+        counter = iter(range(10 ** 9))
+        save(f"direct_{'cached' if cached else 'uncached'}",
+             stats(timed(lambda: policy.step(frames[next(counter) % len(frames)]), warmup, args.steps)))
+    c, u = report["results"]["direct_cached"], report["results"]["direct_uncached"]
+    if "p50_ms" in c and "p50_ms" in u:
+        save("direct_speedup_p50", round(u["p50_ms"] / c["p50_ms"], 2))
+
+    if not args.no_server and not over_budget("server_cached"):
+        wire_frames = [{"rgb_static": f["rgb_static"][0], "rgb_gripper": f["rgb_gripper"][0],
+                        "state": f["state"][0], "prompt": PROMPT} for f in frames]
+        with tempfile.TemporaryDirectory() as tmp:
+            t0 = time.perf_counter()
+            export = load_export(export_policy(params, cfg, Path(tmp) / "export", instruction_features=table,
+                                               temporal_ensembling=False), tokenizer=None)
+            export_s = time.perf_counter() - t0
+            sources = {"server_cached": lambda: export.policy(1),
+                       "server_uncached": lambda: Policy.from_params(
+                           params, cfg, num_worlds=1, cache_history=False, tokenizer=None,
+                           instruction_features=table, temporal_ensembling=False,
+                           image_shapes={"rgb_static": (s, s), "rgb_gripper": (s, s)})}
+            for name, make in sources.items():
+                if over_budget(name):
+                    continue
+                server = PolicyServer(make, "127.0.0.1", 0).start()
+                try:
+                    with PolicyClient("127.0.0.1", server.port) as client:
+                        counter, infer_ms = iter(range(10 ** 9)), []
+
+                        def round_trip():
+                            reply = client.infer(wire_frames[next(counter) % len(wire_frames)])
+                            infer_ms.append(reply["server_timing"]["infer_ms"])
+
+                        trips = timed(round_trip, warmup, args.server_steps)
+                        result = {"round_trip": stats(trips), "server_infer": stats(infer_ms[warmup:])}
+                        if name == "server_cached":
+                            result["export_and_load_s"] = round(export_s, 1)
+                        save(name, result)
+                finally:
+                    server.stop()
+    report["total_s"] = round(time.perf_counter() - t_start, 1)
+    out_path.write_text(json.dumps(report, indent=2))
+    print(f"wrote {out_path} in {report['total_s']} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
