@@ -15,12 +15,12 @@ Reference key -> ours:
   perceiver_resampler.layers.i.1.{0, 1, 3}                         -> ff_norm_i, ff_i/fc1, ff_i/fc2
   obs_tokens / action_pred_token                                   -> frs_tokens / inv_tokens
   transformer_backbone_position_embedding / embedding_layer_norm  -> timestep_embedding / embedding_norm
-  transformer_backbone.h.i.{ln_1, attn.c_attn, attn.c_proj, ln_2, mlp.c_fc, mlp.c_proj} (Conv1D, no transpose)
-                                                                   -> backbone/h_i/{norm1, attn/qkv, attn/proj, norm2, mlp/fc1, mlp/fc2}
+  transformer_backbone.h.i.{ln_1, attn.c_attn, attn.c_proj, ln_2, mlp.c_fc, mlp.c_proj} (Conv1D: no transpose)
+      -> backbone/h_i/{norm1, attn/qkv, attn/proj, norm2, mlp/fc1, mlp/fc2}
   transformer_backbone.ln_f                                        -> backbone/ln_f
   action_decoder.0 / .2, arm_action_decoder.0, gripper_action_decoder.0 -> action_decoder/{fc1, fc2, arm, gripper}
   mask_token, image_decoder_obs_pred_projector, image_decoder.j.*, image_decoder_norm, image_decoder_pred
-                                                                   -> foresight_decoder/{mask_token, obs_pred_projector, blocks_j, norm, pred}
+      -> foresight_decoder/{mask_token, obs_pred_projector, blocks_j, norm, pred}
 Ignored, with the reason in the report: the dead action encoder and state-reconstruction decoder
 (reference sections 2.5, 2.7), the attention mask (rebuilt from the config) and the decoder's fixed
 position table (checked, then regenerated).

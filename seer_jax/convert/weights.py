@@ -158,7 +158,9 @@ class Weights:
             more = f" and {len(unexpected) - 20} more" if len(unexpected) > 20 else ""
             problems.append(f"{len(unexpected)} unexpected keys that no rule converts or ignores: {shown}{more}")
         if problems:
-            listing = "\n  ".join(problems[:40]) + (f"\n  ... {len(problems) - 40} more" if len(problems) > 40 else "")
+            listing = "\n  ".join(problems[:40])
+            if len(problems) > 40:
+                listing += f"\n  ... {len(problems) - 40} more"
             raise ConversionError(f"cannot convert {self.source} ({self.report.format}): "
                                   f"{len(problems)} problem(s):\n  {listing}")
         return self.report

@@ -248,5 +248,5 @@ def load_tokenizer(path: str | os.PathLike | None = None) -> Tokenizer:
     return _load(find_vocab(path).resolve())
 
 
-__all__ = ["Tokenizer", "TokenizerError", "load_tokenizer", "find_vocab", "read_bpe", "write_vocab", "vocab_file_in", "clean_text",
-           "VOCAB_FILENAME", "ENV_VAR", "CONTEXT_LENGTH"]
+__all__ = ["Tokenizer", "TokenizerError", "load_tokenizer", "find_vocab", "read_bpe", "write_vocab", "vocab_file_in",
+           "clean_text", "VOCAB_FILENAME", "ENV_VAR", "CONTEXT_LENGTH"]

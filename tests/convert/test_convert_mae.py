@@ -139,7 +139,7 @@ def test_bad_state_dicts(write_pth, edit, message):
 def test_bad_files(write_pth, tmp_path):
     good = write_pth().read_bytes()
     (tmp_path / "cut.pth").write_bytes(good[: len(good) // 2])
-    with pytest.raises(ConversionError, match=r"cut.pth .* zip archive without its central directory: the file is truncated"):
+    with pytest.raises(ConversionError, match=r"cut.pth .* zip archive without its central directory: the file is trunc"):
         convert_mae(tmp_path / "cut.pth", CFG)
     (tmp_path / "notes.txt").write_text("not a checkpoint")
     with pytest.raises(ConversionError, match=r"notes.txt \(16 bytes\) as a PyTorch file"):

@@ -87,8 +87,10 @@ def test_every_module_matches_its_pytorch_counterpart(sources, converted, inputs
     with torch.no_grad():
         feats = sources["vision"](x_img)
         vit = MAEViT(c.patch_size, c.vit_width, c.vit_depth, c.vit_heads, c.vit_mlp_ratio)
-        errs["vision_encoder"] = max_rel_error(vit.apply({"params": p["vision_encoder"]}, jnp.asarray(images[:, 0, 0])), feats)
-        text = CLIPTextEncoder(c.text_vocab_size, c.text_context, c.text_width, c.text_layers, c.text_heads, c.text_embed_dim)
+        errs["vision_encoder"] = max_rel_error(
+            vit.apply({"params": p["vision_encoder"]}, jnp.asarray(images[:, 0, 0])), feats)
+        text = CLIPTextEncoder(c.text_vocab_size, c.text_context, c.text_width, c.text_layers, c.text_heads,
+                               c.text_embed_dim)
         errs["text_encoder"] = max_rel_error(text.apply({"params": p["text_encoder"]}, jnp.asarray(tokens)),
                                              sources["text"](torch.from_numpy(tokens).long()))
         resampler = PerceiverResampler(c.num_resampler_query, c.resampler_depth, c.resampler_heads, c.resampler_dim_head)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from seer_jax.model import tokenizer as tk
-from seer_jax.model.tokenizer import Tokenizer, TokenizerError, load_tokenizer, read_bpe
+from seer_jax.model.tokenizer import TokenizerError, load_tokenizer, read_bpe
 
 transformers = pytest.importorskip("transformers")
 

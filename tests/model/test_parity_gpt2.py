@@ -7,7 +7,6 @@ blocks are compared whole, with the reference's additive mask (0 allowed, -inf b
 from dataclasses import replace
 
 import jax.numpy as jnp
-import numpy as np
 import pytest
 import torch
 
