@@ -7,21 +7,16 @@ import pytest
 from jax.sharding import NamedSharding, PartitionSpec as P
 
 from seer_jax.config import get_preset, to_dict
-from seer_jax.model.seer import count_params, param_shapes, split_frozen
+from seer_jax.model.seer import count_params, split_frozen
 from seer_jax.train.checkpoint import (CheckpointError, CheckpointManager, describe_checkpoint, load_checkpoint,
                                        save_checkpoint)
 
-
-def _params(cfg, seed=0):
-    shapes = param_shapes(cfg.model)
-    leaves, treedef = jax.tree.flatten(shapes)
-    keys = jax.random.split(jax.random.key(seed), len(leaves))
-    return jax.tree.unflatten(treedef, [jax.random.normal(k, s.shape, s.dtype) for k, s in zip(keys, leaves)])
+from train_helpers import random_params
 
 
 def test_save_load_roundtrip_and_describe(tmp_path):
     cfg = get_preset("tiny")
-    params = _params(cfg)
+    params = random_params(cfg.model)
     stats = {"action": {"mean": np.arange(7, dtype=np.float32), "std": np.ones(7)}}
     save_checkpoint(tmp_path / "ck", 5, params, cfg, norm_stats=stats)
     got = load_checkpoint(tmp_path / "ck")

@@ -6,7 +6,6 @@ import signal
 import subprocess
 import sys
 import textwrap
-from functools import partial
 
 import jax
 import numpy as np
@@ -15,14 +14,8 @@ import pytest
 from seer_jax.config import get_preset, override
 from seer_jax.train.checkpoint import CheckpointManager, load_checkpoint
 from seer_jax.train.loop import TrainError, train
-from seer_jax.train.synthetic import SyntheticSource
 
-
-def source_factory(num_samples):
-    def make(cfg, split, batch_size, process_index, process_count, seed):
-        return SyntheticSource(cfg, batch_size, num_samples=num_samples, seed=seed + (split != "train"),
-                               process_index=process_index, process_count=process_count)
-    return make
+from train_helpers import source_factory
 
 
 FAST = ["train.precision=fp32", "train.log_every=1", "train.checkpoint_every=1", "train.keep_last=10"]
@@ -88,7 +81,8 @@ CHILD = textwrap.dedent("""
     from seer_jax.train import checkpoint
     from seer_jax.train.loop import train
     sys.path.insert(0, {test_dir!r})
-    from test_loop import FAST, source_factory
+    from test_loop import FAST
+    from train_helpers import source_factory
 
     original = checkpoint.CheckpointManager.save
     def save_then_die(self, step, *args, **kwargs):
