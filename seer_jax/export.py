@@ -6,7 +6,8 @@
 Layout of DIR (`seer_jax.serve.runtime.load_export` reads it; docs/serving.md describes it):
   manifest.json        format, versions, source, batch sizes, camera shapes, execution mode, param dtype
   config.json          the full seer_jax config (`seer_jax.config.to_json`)
-  norm_stats.json      the checkpoint's action normalisation stats (null: identity)
+  norm_stats.json      the checkpoint's action normalisation stats (null: identity; manifest norm_dataset
+                       names the dataset used when they describe several)
   params.npz           the parameter tree, keys joined by "/"; bfloat16 leaves stored as their uint16 bits
   step_b{B}.jaxexport  `jax.export`-serialised StableHLO of the cached-history control step
                        step(params, norm, cache, inputs) -> (outputs, cache), one per batch size B
@@ -30,7 +31,7 @@ import numpy as np
 
 import seer_jax
 from seer_jax.config import Config, get_preset, to_json
-from seer_jax.policy import init_cache, jitted_step, jitted_text, norm_arrays
+from seer_jax.policy import init_cache, jitted_step, jitted_text, norm_arrays, warn_if_no_stats
 from seer_jax.serve.runtime import FORMAT
 
 
@@ -49,7 +50,7 @@ def flatten_params(params, bf16: bool = False) -> tuple[dict[str, np.ndarray], s
 
 
 def _abstract(tree):
-    return jax.tree.map(lambda x: jax.ShapeDtypeStruct(np.shape(x), jnp.asarray(x).dtype), tree)
+    return jax.tree.map(lambda x: jax.ShapeDtypeStruct(np.shape(x), x.dtype), tree)
 
 
 def _inputs_spec(cfg, n: int, camera_shapes: Mapping[str, tuple[int, int]]) -> dict:
@@ -71,6 +72,7 @@ def _git_commit() -> str | None:
 
 
 def export_policy(params, config: Config, out_dir, *, norm_stats: Mapping | None = None,
+                  norm_dataset: str | None = None,
                   batch_sizes: Sequence[int] = (1,), bf16: bool = False,
                   camera_shapes: Mapping[str, tuple[int, int]] | None = None, instructions: Sequence[str] = (),
                   instruction_features: Mapping[str, np.ndarray] | None = None,
@@ -105,7 +107,7 @@ def export_policy(params, config: Config, out_dir, *, norm_stats: Mapping | None
     if bf16:
         params = jax.tree.map(lambda x: jnp.asarray(x, jnp.bfloat16) if jnp.issubdtype(jnp.asarray(x).dtype,
                                                                                          jnp.floating) else x, params)
-    norm = norm_arrays(norm_stats)
+    norm = norm_arrays(norm_stats, norm_dataset)
     out.mkdir(parents=True, exist_ok=True)
     kw = {"platforms": list(platforms)} if platforms else {}
     files = {}
@@ -150,6 +152,7 @@ def export_policy(params, config: Config, out_dir, *, norm_stats: Mapping | None
         "temporal_ensembling": te,
         "ensembling_temp": temp,
         "param_dtype": param_dtype,
+        "norm_dataset": norm_dataset,
         "files": files,
     }
     (out / "manifest.json").write_text(json.dumps(manifest, indent=2))
@@ -173,6 +176,18 @@ def _tokenizer_source(checkpoint: str | None) -> Path | None:
 def run(args: argparse.Namespace) -> int:
     if bool(args.checkpoint) == bool(args.preset):
         raise SystemExit("seer-jax export: give exactly one of --checkpoint CKPT and --preset NAME --random-init")
+    cams = {}
+    if args.camera_size:
+        if len(args.camera_size) not in (2, 4):
+            raise SystemExit("seer-jax export: --camera-size takes H W (both views) or H W H' W' (static, gripper)")
+        size = args.camera_size
+        cams = {"rgb_static": tuple(size[:2]), "rgb_gripper": tuple(size[2:] or size)}
+    instructions = []
+    if args.instructions:
+        try:
+            instructions = [t.strip() for t in Path(args.instructions).read_text().splitlines() if t.strip()]
+        except OSError as e:
+            raise SystemExit(f"seer-jax export: cannot read --instructions: {e}")
     if args.preset:
         if not args.random_init:
             raise SystemExit("seer-jax export: --preset needs --random-init (untrained weights, for testing a setup)")
@@ -192,18 +207,12 @@ def run(args: argparse.Namespace) -> int:
         except CheckpointError as e:
             raise SystemExit(f"seer-jax export: {e}")
         params, config, norm_stats = ckpt["params"], ckpt["config"], ckpt["norm_stats"]
+        warn_if_no_stats(config, norm_stats, args.checkpoint)
         source = {"checkpoint": str(Path(args.checkpoint).absolute()), "step": ckpt["step"]}
     tokenizer = _tokenizer_source(args.checkpoint)
-    instructions = []
-    if args.instructions:
-        instructions = [t.strip() for t in Path(args.instructions).read_text().splitlines() if t.strip()]
-    cams = {}
-    if args.camera_size:
-        if len(args.camera_size) not in (2, 4):
-            raise SystemExit("seer-jax export: --camera-size takes H W (both views) or H W H' W' (static, gripper)")
-        cams = {"rgb_static": tuple(args.camera_size[:2]), "rgb_gripper": tuple(args.camera_size[2:] or args.camera_size)}
     try:
-        out = export_policy(params, config, args.out, norm_stats=norm_stats, batch_sizes=[1, *args.batch_size],
+        out = export_policy(params, config, args.out, norm_stats=norm_stats, norm_dataset=args.dataset,
+                            batch_sizes=[1, *args.batch_size],
                             bf16=args.bf16, camera_shapes=cams, instructions=instructions,
                             temporal_ensembling=args.temporal_ensembling, ensembling_temp=args.ensembling_temp,
                             platforms=args.platforms.split(",") if args.platforms else None,
@@ -237,5 +246,6 @@ def register(subparsers, name: str, help_text: str) -> None:
     mode.add_argument("--first-action", dest="temporal_ensembling", action="store_false",
                       help="execute the first action of each chunk (CALVIN)")
     p.add_argument("--ensembling-temp", type=float, help="k of the weights exp(-k i) (default: the config's)")
+    p.add_argument("--dataset", help="the dataset whose action normaliser de-normalises (stats of a mixture)")
     p.add_argument("--platforms", help="comma-separated lowering platforms, e.g. cpu,cuda (default: this backend)")
     p.set_defaults(func=run)

@@ -33,6 +33,7 @@ runtime can use `Policy` without Flax.
 from __future__ import annotations
 
 import functools
+import warnings
 from collections import OrderedDict
 from typing import Any, Callable, Mapping, Sequence
 
@@ -51,10 +52,27 @@ class ObservationError(ValueError):
 
 
 # ---- normalisation ----------------------------------------------------------------------------------------
-def normalizer_from_stats(norm_stats: Mapping | None) -> Normalizer:
-    """The `Normalizer` described by a checkpoint's `norm_stats` (its `metadata()` form); None: identity."""
+def normalizer_from_stats(norm_stats: Mapping | None, dataset: str | None = None) -> Normalizer:
+    """The `Normalizer` of a checkpoint's `norm_stats`; None gives the identity.
+
+    `norm_stats` is a `Normalizer.metadata()` dict (mode, fixed_scale, action_stats) or the data loader's
+    metadata ({"datasets": [{"name", "normalization", ...}, ...]}), from which `dataset` picks the entry
+    (required when there are several: a mixture has one normaliser per dataset).
+    """
     if norm_stats is None:
+        if dataset is not None:
+            raise ValueError(f"dataset {dataset!r} was asked for, but there are no normalisation stats")
         return Normalizer("none", (1.0,) * 6)
+    if "datasets" in norm_stats:
+        entries = list(norm_stats["datasets"])
+        names = [e.get("name") for e in entries]
+        if dataset is None and len(entries) != 1:
+            raise ValueError(f"the normalisation stats describe the datasets {names}; choose one (dataset=...)")
+        if dataset is not None and dataset not in names:
+            raise ValueError(f"dataset {dataset!r} is not in the normalisation stats; they describe {names}")
+        norm_stats = entries[0 if dataset is None else names.index(dataset)].get("normalization") or {}
+    elif dataset is not None:
+        raise ValueError(f"dataset {dataset!r} was asked for, but the stats describe a single normaliser")
     missing = [k for k in ("mode", "fixed_scale") if k not in norm_stats]
     if missing:
         raise ValueError(f"norm_stats lacks {missing}; expected data_pipelines Normalizer.metadata() "
@@ -62,16 +80,24 @@ def normalizer_from_stats(norm_stats: Mapping | None) -> Normalizer:
     return Normalizer(norm_stats["mode"], tuple(norm_stats["fixed_scale"]), norm_stats.get("action_stats") or None)
 
 
-def norm_arrays(norm_stats: Mapping | None) -> dict[str, np.ndarray]:
+def norm_arrays(norm_stats: Mapping | None, dataset: str | None = None) -> dict[str, np.ndarray]:
     """{"arm_scale": (6,), "arm_offset": (6,)} with `Normalizer.arm_inverse(x) == x * scale + offset`."""
-    inverse = normalizer_from_stats(norm_stats).arm_inverse
+    normalizer = normalizer_from_stats(norm_stats, dataset)
+    inverse = normalizer.arm_inverse
     offset = np.asarray(inverse(np.zeros(6, np.float32)), np.float32)
     scale = np.asarray(inverse(np.ones(6, np.float32)), np.float32) - offset
     probe = np.linspace(-1.0, 1.0, 6, dtype=np.float32)
     if not np.allclose(inverse(probe), probe * scale + offset, rtol=1e-5, atol=1e-6):
-        raise ValueError(f"the {norm_stats.get('mode')!r} de-normalisation is not affine; the policy graph "
+        raise ValueError(f"the {normalizer.mode!r} de-normalisation is not affine; the policy graph "
                          f"supports affine modes only")
     return {"arm_scale": scale, "arm_offset": offset}
+
+
+def warn_if_no_stats(config, norm_stats: Mapping | None, where: str) -> None:
+    """Warn when a checkpoint trained on normalised actions carries no stats (its actions stay normalised)."""
+    if norm_stats is None and config.data.normalization != "none":
+        warnings.warn(f"{where} has no normalisation stats but was trained with normalization="
+                      f"{config.data.normalization!r}: the arm actions are left in normalised units", stacklevel=3)
 
 
 def denormalize_arm(arm: jax.Array, norm: Mapping[str, jax.Array]) -> jax.Array:
@@ -279,17 +305,20 @@ class Policy:
                     temporal_ensembling: bool | None = None, ensembling_temp: float | None = None,
                     cache_history: bool = True, tokenizer: Callable | None = default_tokenizer,
                     instruction_features: Mapping[str, np.ndarray] | None = None,
-                    image_shapes: Mapping[str, tuple[int, int]] | None = None) -> "Policy":
+                    image_shapes: Mapping[str, tuple[int, int]] | None = None,
+                    norm_dataset: str | None = None) -> "Policy":
         """A jitted Flax policy. `config`: a seer_jax Config (its eval part gives the execution mode unless
         overridden); `tokenizer(texts) -> (n, 77) int32` (None: only `instruction_features` are known);
-        `image_shapes` {"rgb_static": (H, W), "rgb_gripper": (H, W)} restricts the accepted camera sizes."""
+        `image_shapes` {"rgb_static": (H, W), "rgb_gripper": (H, W)} restricts the accepted camera sizes;
+        `norm_dataset` picks the dataset whose normaliser de-normalises (see `normalizer_from_stats`)."""
         cfg = config.model
         te = config.eval.temporal_ensembling if temporal_ensembling is None else temporal_ensembling
         temp = config.eval.ensembling_temp if ensembling_temp is None else ensembling_temp
         step = jitted_step(cfg, cache_history, bool(te), float(temp))
         # all committed to one device, like the step's outputs, so the first and later steps share a compilation
         device = jax.devices()[0]
-        params, norm = jax.device_put(params, device), jax.device_put(norm_arrays(norm_stats), device)
+        params = jax.device_put(params, device)
+        norm = jax.device_put(norm_arrays(norm_stats, norm_dataset), device)
         encode = None
         if tokenizer is not None:
             text = jitted_text(cfg)
@@ -306,6 +335,7 @@ class Policy:
         from seer_jax.train.checkpoint import load_checkpoint
 
         ckpt = load_checkpoint(directory, step)
+        warn_if_no_stats(ckpt["config"], ckpt["norm_stats"], str(directory))
         return cls.from_params(ckpt["params"], ckpt["config"], ckpt["norm_stats"], **kwargs)
 
     @classmethod

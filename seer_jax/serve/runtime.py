@@ -70,7 +70,7 @@ class Export:
         # committed to one device, like the step's outputs, so the first and later calls share one compilation
         self.device = jax.devices()[0]
         self.params = jax.device_put(read_params(d / m["files"]["params"], m["param_dtype"]), self.device)
-        self.norm = jax.device_put(norm_arrays(self.norm_stats), self.device)
+        self.norm = jax.device_put(norm_arrays(self.norm_stats, m["norm_dataset"]), self.device)
         self._steps: dict[int, Callable] = {}
         text = jax.export.deserialize(bytearray((d / m["files"]["text_encoder"]).read_bytes()))
         self._text = jax.jit(text.call)

@@ -149,6 +149,23 @@ def test_denormalisation_matches_the_normalizer(params, table):
         norm_arrays({"fixed_scale": [1.0] * 6})
 
 
+def test_denormalisation_from_the_loader_metadata():
+    """The data loader's metadata holds one normaliser per dataset; the policy uses the one asked for."""
+    droid = {"mode": "fixed", "fixed_scale": [50.0] * 3 + [20.0] * 3, "action_stats": {}}
+    meta = {"datasets": [{"name": "droid", "normalization": droid}, {"name": "calvin", "normalization": STATS}]}
+    with pytest.raises(ValueError, match="choose one"):
+        norm_arrays(meta)
+    with pytest.raises(ValueError, match="not in the normalisation stats"):
+        norm_arrays(meta, "libero")
+    for name, stats in (("droid", droid), ("calvin", STATS)):
+        got, want = norm_arrays(meta, name), norm_arrays(stats)
+        assert all(np.array_equal(got[k], want[k]) for k in want)
+    single = norm_arrays({"datasets": [{"name": "droid", "normalization": droid}]})
+    np.testing.assert_allclose(single["arm_scale"], [0.02] * 3 + [0.05] * 3, rtol=1e-6)
+    with pytest.raises(ValueError, match="single normaliser"):
+        norm_arrays(droid, "droid")
+
+
 def test_resize_follows_the_training_geometry():
     rng = np.random.default_rng(0)
     coarse = rng.uniform(0, 255, (1, 10, 14, 3)).astype(np.float32)  # a smooth image: kernels differ little
@@ -235,6 +252,9 @@ def test_from_checkpoint(params, table, tmp_path):
     got = Policy.from_checkpoint(tmp_path / "ckpt", instruction_features=table).step(obs)
     want = Policy.from_params(params, CFG, STATS, instruction_features=table).step(obs)
     np.testing.assert_allclose(got, want, atol=1e-6)
+    save_checkpoint(tmp_path / "bare", 1, params, CFG)  # trained with normalization="fixed", saved no stats
+    with pytest.warns(UserWarning, match="no normalisation stats"):
+        Policy.from_checkpoint(tmp_path / "bare", instruction_features=table)
 
 
 def test_gripper_width_state(table):
