@@ -69,6 +69,7 @@ def run(args) -> dict:
     from data_pipelines.synthetic import write_synthetic
 
     workers = args.workers or os.cpu_count()
+    load_before = os.getloadavg()
     root = args.data_dir or tempfile.mkdtemp(prefix="seer_bench_")
     name = f"bench_{args.episodes}x{args.steps}_{args.image_size}"
     t0 = time.perf_counter()
@@ -116,7 +117,9 @@ def run(args) -> dict:
     report = {
         "benchmark": "seer-jax bench data",
         "device": {"cpu_count": os.cpu_count(), "workers": workers, "cpu": _cpu_model(),
-                   "platform": platform.platform(), "python": platform.python_version()},
+                   "platform": platform.platform(), "python": platform.python_version(),
+                   "load_average_before": [round(x, 2) for x in load_before],
+                   "load_average_after": [round(x, 2) for x in os.getloadavg()]},
         "versions": {p: _version(p) for p in ("numpy", "tensorflow", "tensorflow-cpu", "tensorflow-datasets",
                                               "pillow", "jax")},
         "config": {"seq_len": args.seq_len, "window": args.window, "image_size": args.image_size,
@@ -135,8 +138,9 @@ def run(args) -> dict:
     return report
 
 
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--out", default=DEFAULT_OUT, help=f"JSON result path (default {DEFAULT_OUT})")
+def add_arguments(p: argparse.ArgumentParser, with_out: bool = True) -> None:
+    if with_out:
+        p.add_argument("--out", default=DEFAULT_OUT, help=f"JSON result path (default {DEFAULT_OUT})")
     p.add_argument("--episodes", type=int, default=48, help="synthetic episodes")
     p.add_argument("--steps", type=int, default=100, help="steps per episode")
     p.add_argument("--image-size", type=int, default=224)

@@ -296,32 +296,36 @@ def needs_stats(config, num_sources: int) -> bool:
     return config.data.normalization in ("mean_std", "q01_q99") or num_sources > 1
 
 
-def load_stats(source, required: bool, progress: bool = True) -> dict | None:
-    """The stats of a TFDS source from beside the data (or the cache); computed and saved when missing
-    and `required`."""
+def load_stats(source, split: str, required: bool, progress: bool = True) -> dict | None:
+    """The stats of `split` of a TFDS source's dataset, from beside the data (or the cache); computed and
+    saved when missing and `required`."""
     from data_pipelines.source_tfds import TfdsSource
 
-    path = stats_lib.find(source.builder_dir, source.spec.name, source.split)
+    path = stats_lib.find(source.builder_dir, source.spec.name, split)
     if path:
         return stats_lib.load(path)
     if not required:
         return None
-    raw = TfdsSource(f"{source.builder_dir}@{source.spec.name}", split=source.split, images=False,
+    raw = TfdsSource(f"{source.builder_dir}@{source.spec.name}", split=split, images=False,
                      skip_bad=source.skip_bad)
     stats = stats_lib.compute(raw, progress=progress)
-    stats_lib.save(stats, stats_lib.default_path(source.builder_dir, source.spec.name, source.split))
+    stats_lib.save(stats, stats_lib.default_path(source.builder_dir, source.spec.name, split))
     return stats
 
 
 def make_iterator(config, split: str = "train", batch_size: int | None = None, process_index: int | None = None,
                   process_count: int | None = None, seed: int | None = None, *, num_workers: int | None = None,
-                  prefetch: int = 2, augment: bool = True, stats: list[dict] | None = None) -> SeerIterator:
+                  prefetch: int = 2, augment: bool = True, stats: list[dict] | None = None,
+                  stats_split: str = "train") -> SeerIterator:
     """Batches for `config` (its data.datasets or data.mixture) from TFDS datasets.
 
     batch_size is the global batch per yielded step (default train.batch_size // train.grad_accum); each
     process gets batch_size / process_count windows from its own share of the episodes. process_index and
-    process_count default to jax.process_index() / jax.process_count(); seed to data.seed. `stats`
-    (one dict per dataset, e.g. from a checkpoint) replaces the files beside the data.
+    process_count default to jax.process_index() / jax.process_count(); seed to data.seed. Normalization
+    and mixture sizes use the stats of `stats_split` (the training split, also for a validation
+    iterator); `stats` (one dict or None per dataset, e.g. from a checkpoint) replaces the files beside the
+    data where given.
+    augment=False gives centre crops (validation).
     """
     from data_pipelines.source_tfds import TfdsSource
 
@@ -331,11 +335,11 @@ def make_iterator(config, split: str = "train", batch_size: int | None = None, p
     sources = [TfdsSource(name, d.data_dir, split, config.model.image_size, (d.rgb_pad, d.gripper_pad),
                           num_workers=num_workers, num_parallel_reads=d.num_parallel_reads, skip_bad=d.skip_bad,
                           process_index=pi, process_count=pc) for name, _ in entries]
-    if stats is None:
-        required = needs_stats(config, len(sources))
-        stats = [load_stats(s, required) for s in sources]
-    elif len(stats) != len(sources):
+    if stats is not None and len(stats) != len(sources):
         raise ValueError(f"{len(stats)} stats dicts for {len(sources)} datasets")
+    required = needs_stats(config, len(sources))
+    stats = [given if given is not None else load_stats(s, stats_split, required)
+             for s, given in zip(sources, stats or [None] * len(sources))]
     return SeerIterator(sources, [w for _, w in entries], config, _per_host(config, batch_size, pc),
                         d.seed if seed is None else seed, stats, num_workers, prefetch, augment, pi, pc)
 

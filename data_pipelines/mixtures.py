@@ -6,9 +6,8 @@ w_i * N_i, N_i its number of transitions (= windows with padding masks), the way
 windows. Entries are builder names looked up under `DataConfig.data_dir` ("name@spec" picks a
 standardize function).
 
-`droid_oxe_magic` (the `oxe_pretrain` preset): DROID with the three OXE sets we standardize, all with
-wrist-free or wrist views as they come (bridge and fractal have no wrist camera: black frames).
-TACO-Play gets 2.0, its `s_ratio` in the reference's OXE mixture; fractal, the largest OXE set, is
+`droid_oxe_magic` (the `oxe_pretrain` preset): DROID with the three OXE sets we standardize (bridge and
+fractal have no wrist camera: their wrist view is black). TACO-Play gets 2.0, its `s_ratio` in the reference's OXE mixture; fractal, the largest OXE set, is
 halved so that it does not crowd out the others; DROID and bridge get 1.0. Prefer
 `normalization=q01_q99` for mixtures: "fixed" scaling is only meaningful for DROID and TACO.
 """

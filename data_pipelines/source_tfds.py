@@ -17,7 +17,6 @@ at the next position.
 from __future__ import annotations
 
 import collections
-import glob
 import itertools
 import os
 import struct
@@ -55,7 +54,7 @@ def resolve_builder_dir(entry: str, data_dir: str | None) -> tuple[str, str | No
     for c in candidates:
         if tf.io.gfile.exists(os.path.join(c, "dataset_info.json")):
             return c, spec or None
-        versions = [v for v in tf.io.gfile.glob(os.path.join(c, "*", "dataset_info.json"))]
+        versions = tf.io.gfile.glob(os.path.join(c, "*", "dataset_info.json"))
         if versions:
             def key(p):
                 parts = os.path.basename(os.path.dirname(p)).split(".")
