@@ -78,9 +78,11 @@ def time_steps(fn, steps: int, warmup: int) -> list[float]:
     return times
 
 
-def compiled_flops(compiled) -> float | None:
+def counted_flops(lowered) -> float | None:
+    """FLOPs of one step counted on the lowered HLO (backend-independent: GPU executables hide cuBLAS and
+    cuDNN calls from their own cost analysis)."""
     try:
-        cost = compiled.cost_analysis()
+        cost = lowered.cost_analysis()
     except Exception:  # noqa: BLE001 - not every backend reports costs
         return None
     if isinstance(cost, (list, tuple)):
@@ -132,9 +134,10 @@ def bench_train(cfg: Config, batch_size: int, steps: int, warmup: int, frozen_fe
     batch = random_batch(cfg, batch_size, frozen_features, batch_shardings(mesh))
     step = make_train_step(cfg, mesh, optimizer, shardings)
     t0 = time.perf_counter()
-    compiled = step.lower(state, batch).compile()
+    lowered = step.lower(state, batch)
+    compiled = lowered.compile()
     compile_s = time.perf_counter() - t0
-    flops = compiled_flops(compiled)
+    flops = counted_flops(lowered)
     holder = {"state": state}
 
     def run():

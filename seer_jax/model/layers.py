@@ -42,6 +42,8 @@ def attention(q, k, v, mask=None, *, impl: str = "xla", dropout_rate: float = 0.
         keep = jax.random.bernoulli(dropout_rng, 1.0 - dropout_rate, probs.shape)
         probs = jnp.where(keep, probs / (1.0 - dropout_rate), 0.0).astype(v.dtype)
         return jnp.einsum("bhts,bshd->bthd", probs, v)
+    if impl == "cudnn" and q.dtype not in (jnp.bfloat16, jnp.float16):
+        impl = "xla"  # cuDNN's fused kernel takes half precision only (the fp32 CLIP tower stays on XLA)
     if impl == "cudnn" and mask is not None:
         mask = jnp.broadcast_to(mask, (q.shape[0], q.shape[2], q.shape[1], k.shape[1]))
     return jax.nn.dot_product_attention(q, k, v, mask=mask, implementation=impl)
