@@ -66,3 +66,12 @@ def test_unknown_layout_and_spec_mismatch_stop_at_open(tmp_path):
         TfdsSource(path + "@droid", image_size=16)
     with pytest.raises(KeyError, match="unknown standardize function 'nope'"):
         TfdsSource(path + "@nope", image_size=16)
+
+
+def test_split_slicing_selects_episodes(tmp_path):
+    eps = [bridge_episode(e, 3 + e) for e in range(4)]
+    path = write_rlds(tmp_path, "bridge_dataset", bridge_features(), eps, num_shards=2)
+    src = TfdsSource(path, split="train[1:3]", image_size=16)
+    assert len(src) == 2
+    assert [len(i.trajectory) for i in src.read(src.positions)] == [4, 5]
+    assert [len(i.trajectory) for i in TfdsSource(path, split="train[75%:]", image_size=16).read([0])] == [6]
