@@ -372,13 +372,14 @@ class Policy:
             worlds = np.flatnonzero(starting)
             self._text[worlds] = self._instructions([obs["instruction"][i] for i in worlds])
             self._text_dev = jnp.asarray(self._text)
-        inputs["text"], inputs["reset"] = self._text_dev, jnp.asarray(starting)
+        inputs = jax.device_put({**inputs, "reset": starting})  # one transfer call for the step's inputs
+        inputs["text"] = self._text_dev
         outputs, self._cache = self._step_fn(self._cache, inputs)
         self._starting[:] = False
         self.episode_steps = np.where(starting, 0, self.episode_steps) + 1
-        return {k: np.asarray(v) for k, v in outputs.items()}
+        return jax.device_get(outputs)
 
-    def _inputs(self, obs: Mapping[str, Any]) -> dict[str, jax.Array]:
+    def _inputs(self, obs: Mapping[str, Any]) -> dict[str, np.ndarray]:
         if not isinstance(obs, Mapping):
             raise ObservationError(f"an observation is a mapping with keys {OBS_KEYS}, got {type(obs).__name__}")
         missing = [k for k in OBS_KEYS if k not in obs]
@@ -394,14 +395,14 @@ class Policy:
                 raise ObservationError(f"{key} must be uint8 {want}, got shape {img.shape}")
             if img.dtype != np.uint8:
                 raise ObservationError(f"{key} must be uint8 {want}, got dtype {img.dtype}")
-            out[key] = jnp.asarray(img)
+            out[key] = img
         state = np.asarray(obs["state"])
         if state.shape != (n, self.state_dim) or not np.issubdtype(state.dtype, np.number):
             raise ObservationError(f"state must be numbers ({n}, {self.state_dim}), got {state.dtype} {state.shape}")
         if not np.all(np.isfinite(state)):
             bad = tuple(int(i) for i in np.argwhere(~np.isfinite(state))[0])
             raise ObservationError(f"state has a non-finite value {state[bad]} at (world, dim) {bad}")
-        out["state"] = jnp.asarray(state, jnp.float32)
+        out["state"] = state.astype(np.float32)
         instr = obs["instruction"]
         if isinstance(instr, str) or len(instr) != n or not all(isinstance(t, str) for t in instr):
             raise ObservationError(f"instruction must be a list of {n} strings, got {instr!r:.200}")
