@@ -1,0 +1,225 @@
+"""The batched playtable environment: reset and step of N worlds under jit + vmap.
+
+Control scheme (CALVIN-like relative actions, 25 Hz): an action is 7 numbers in [-1, 1]:
+`a[0:3] * 0.02 m` moves the position target of the tool centre point (TCP) from where the TCP is now,
+`a[3:6] * 0.05 rad` moves the roll/pitch/yaw target (extrinsic x-y-z Euler angles of the gripper,
+identity = fingers pointing down) from the current angles, and `a[6] > 0` opens the gripper, `<= 0`
+closes it. Position actuators on the gripper's own slide/hinge joints track the targets through
+physics (`SUBSTEPS` MJX steps of `TIMESTEP`), so the gripper is compliant and pushes, presses and
+grasps through contacts.
+
+Observations: `robot_obs` (7,) = TCP xyz, Euler xyz (roll, pitch, yaw), gripper (+1 open, -1 closed);
+`scene_obs` (24,) = slider, drawer, button, switch joint positions, lightbulb, LED (0/1), then
+xyz + Euler xyz of the red, blue and pink blocks. Images come from `seer_jax.envs.render`.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from flax import struct
+from mujoco import mjx
+
+from seer_jax.envs import scene as S
+from seer_jax.envs import tasks as T
+
+MAX_REL_POS = 0.02  # m per step at |a| = 1
+MAX_REL_ORN = 0.05  # rad per step at |a| = 1
+ROBOT_OBS_DIM = 7
+SCENE_OBS_DIM = 24
+
+# Initial-condition codes (one int row per world), built by `seer_jax.envs.symbolic`.
+LOC_TABLE, LOC_DRAWER, LOC_SLIDER_LEFT, LOC_SLIDER_RIGHT, LOC_STACKED_TOP = 0, 1, 2, 3, 4
+# Desk slots for blocks that start on the table (x, y); three are drawn per world, then jittered.
+TABLE_SLOTS = np.array([[-0.2, -0.19], [0.0, -0.19], [0.2, -0.19], [-0.2, -0.06], [0.0, -0.06], [0.2, -0.06]])
+
+
+@struct.dataclass
+class SceneState:
+    """What detectors and experts read, for one world (or batched with a leading N axis)."""
+
+    drawer: jax.Array
+    slider: jax.Array
+    button: jax.Array
+    switch: jax.Array
+    lights: jax.Array  # (2,) lightbulb, LED
+    block_pos: jax.Array  # (3, 3)
+    block_mat: jax.Array  # (3, 3, 3)
+    tcp: jax.Array  # (3,)
+    tcp_mat: jax.Array  # (3, 3)
+    angles: jax.Array  # (3,) gripper roll, pitch, yaw joint values
+    fingers: jax.Array  # (2,)
+    grip: jax.Array  # () +1 open / -1 closed (last command)
+
+
+@struct.dataclass
+class EnvState:
+    data: mjx.Data
+    grip: jax.Array  # () +1 open, -1 closed
+    led: jax.Array  # () 0/1
+    latched: jax.Array  # () bool: the button is held down (one toggle per press)
+    t: jax.Array  # () control steps since reset
+
+
+def euler_xyz(mat: jax.Array) -> jax.Array:
+    """Extrinsic x-y-z Euler angles (roll, pitch, yaw) of a rotation matrix R = Rz Ry Rx."""
+    pitch = jnp.arcsin(jnp.clip(-mat[2, 0], -1.0, 1.0))
+    roll = jnp.arctan2(mat[2, 1], mat[2, 2])
+    yaw = jnp.arctan2(mat[1, 0], mat[0, 0])
+    return jnp.stack([roll, pitch, yaw])
+
+
+def _yaw_quat(yaw: jax.Array) -> jax.Array:
+    return jnp.stack([jnp.cos(yaw / 2), jnp.zeros_like(yaw), jnp.zeros_like(yaw), jnp.sin(yaw / 2)])
+
+
+class PlayTableEnv:
+    """N worlds of one variant. Methods are pure; `reset`/`step`/`observe` are jit-compiled and batched."""
+
+    def __init__(self, variant: str = "A"):
+        self.variant = S.get_variant(variant)
+        self.model = S.build_model(self.variant)
+        self.layout = S.Layout.of(self.model)
+        self.furniture = T.Furniture.of(self.variant)
+        self.mx = mjx.put_model(self.model)
+        self._data0 = mjx.make_data(self.model)
+        self._lights = S.light_positions(self.variant)
+        self._success_all = T.make_success_all(self.furniture)
+        L = self.layout
+        self._gq = np.array(L.gripper_qpos)
+        self._fq = np.array(L.finger_qpos)
+        self._bq = np.array(L.block_qpos)
+        self._bb = np.array(L.block_body)
+        self.reset = jax.jit(jax.vmap(self._reset_one))
+        self.step = jax.jit(jax.vmap(self._step_one))
+        self.scene_state = jax.jit(jax.vmap(self._scene_one))
+        self.observe = jax.jit(jax.vmap(self._observe_one))
+        self.success_all = jax.jit(jax.vmap(self._success_all))
+
+    # ------------------------------------------------------------------ reset
+    def _reset_one(self, key: jax.Array, codes: jax.Array) -> EnvState:
+        """One world from an initial-condition row `codes` (see `seer_jax.envs.symbolic.encode`)."""
+        L, f = self.layout, self.furniture
+        k = jax.random.split(key, 8)
+        loc = codes[:3]
+        drawer_open, door_right, bulb_on, led_on = codes[3], codes[4], codes[5], codes[6]
+        qpos = jnp.asarray(self.model.qpos0, jnp.float32)
+        # Articulations.
+        drawer_q = jnp.where(drawer_open > 0, jax.random.uniform(k[0], (), minval=0.15, maxval=0.17),
+                             jax.random.uniform(k[0], (), minval=0.0, maxval=0.01))
+        slider_q = jnp.where(door_right > 0, jax.random.uniform(k[1], (), minval=0.265, maxval=0.28),
+                             jax.random.uniform(k[1], (), minval=0.0, maxval=0.015))
+        switch_q = jnp.where(bulb_on > 0, jax.random.uniform(k[2], (), minval=0.045, maxval=0.06),
+                             jax.random.uniform(k[2], (), minval=0.0, maxval=0.015))
+        qpos = qpos.at[L.drawer].set(drawer_q).at[L.slider].set(slider_q).at[L.switch].set(switch_q)
+        qpos = qpos.at[L.button].set(0.0)
+        # Blocks.
+        slots = jnp.asarray(TABLE_SLOTS)[jax.random.permutation(k[3], len(TABLE_SLOTS))[:3]]
+        slots = slots + jax.random.uniform(k[4], (3, 2), minval=-0.015, maxval=0.015)
+        yaws = jax.random.uniform(k[5], (3,), minval=-jnp.pi / 2, maxval=jnp.pi / 2)
+        jit_xy = jax.random.uniform(k[6], (3, 2), minval=-0.01, maxval=0.01)
+        half = T.HALF
+        drawer_y = f.drawer_y - drawer_q
+        partner = codes[7]
+        pos = []
+        for i in range(3):
+            h = half[i, 2]
+            table = jnp.array([slots[i, 0], slots[i, 1], h])
+            drawer = jnp.array([f.drawer_x + (i - 1) * 0.07 + jit_xy[i, 0], drawer_y + jit_xy[i, 1] * 0.5,
+                                S.DRAWER_FLOOR_Z + 0.002 + h])
+            sl = jnp.array([f.cabinet_x - 0.14 + jit_xy[i, 0], f.cabinet_y + jit_xy[i, 1], S.SHELF_Z + h])
+            sr = sl.at[0].add(0.28)
+            pos.append(jnp.select([loc[i] == LOC_DRAWER, loc[i] == LOC_SLIDER_LEFT, loc[i] == LOC_SLIDER_RIGHT],
+                                  [drawer, sl, sr], table))
+        pos = jnp.stack(pos)
+        # A stacked block goes on top of its partner (which sits on the table).
+        base = pos[partner]
+        for i in range(3):
+            stacked = jnp.array([base[0], base[1], base[2] + half[partner, 2] + half[i, 2] + 0.001])
+            pos = pos.at[i].set(jnp.where(loc[i] == LOC_STACKED_TOP, stacked, pos[i]))
+        in_shelf = (loc == LOC_SLIDER_LEFT) | (loc == LOC_SLIDER_RIGHT)
+        in_drawer = loc == LOC_DRAWER
+        yaw = jnp.where(in_shelf, jnp.pi / 2 + yaws * 0.15, jnp.where(in_drawer, yaws * 0.15, yaws))
+        yaw = jnp.where(loc == LOC_STACKED_TOP, yaw[partner] + yaws * 0.2, yaw)
+        for i in range(3):
+            a = L.block_qpos[i]
+            qpos = qpos.at[a:a + 3].set(pos[i]).at[a + 3:a + 7].set(_yaw_quat(yaw[i]))
+        # Gripper near home, open.
+        g = jnp.asarray(S.HOME) + jax.random.uniform(k[7], (3,), minval=-0.03, maxval=0.03)
+        gyaw = jax.random.uniform(jax.random.fold_in(key, 1), (), minval=-0.3, maxval=0.3)
+        qpos = qpos.at[self._gq].set(jnp.concatenate([g, jnp.array([gyaw, 0.0, 0.0])]))
+        qpos = qpos.at[self._fq].set(S.FINGER_RANGE[1])
+        d = self._data0.replace(qpos=qpos, qvel=jnp.zeros_like(self._data0.qvel))
+        d = d.replace(ctrl=self._ctrl(qpos[self._gq], jnp.array(1.0)))
+        state = EnvState(data=d, grip=jnp.array(1.0), led=(led_on > 0).astype(jnp.float32),
+                         latched=jnp.array(False), t=jnp.array(0, jnp.int32))
+        state = state.replace(data=self._place_lights(state.data, bulb_on > 0, led_on > 0))
+        return state.replace(data=mjx.kinematics(self.mx, state.data))
+
+    def _ctrl(self, gq: jax.Array, grip: jax.Array) -> jax.Array:
+        """Actuator targets: gripper joints (x, y, z, yaw, pitch, roll), then both fingers."""
+        finger = jnp.where(grip > 0, S.FINGER_RANGE[1], S.FINGER_RANGE[0])
+        return jnp.concatenate([gq, jnp.stack([finger, finger])])
+
+    def _place_lights(self, d: mjx.Data, bulb_on, led_on) -> mjx.Data:
+        L = self.layout
+        hidden = jnp.asarray(S.HIDDEN)
+        mp = d.mocap_pos
+        mp = mp.at[L.mocap_lightbulb].set(jnp.where(bulb_on, jnp.asarray(self._lights["lightbulb"]), hidden))
+        mp = mp.at[L.mocap_led].set(jnp.where(led_on, jnp.asarray(self._lights["led"]), hidden))
+        return d.replace(mocap_pos=mp)
+
+    # ------------------------------------------------------------------ step
+    def _step_one(self, state: EnvState, action: jax.Array) -> EnvState:
+        L = self.layout
+        a = jnp.clip(action.astype(jnp.float32), -1.0, 1.0)
+        q = state.data.qpos
+        gq = q[self._gq]  # x y z yaw pitch roll
+        pos = jnp.clip(gq[:3] + a[:3] * MAX_REL_POS, S.WORKSPACE_LO, S.WORKSPACE_HI)
+        roll = jnp.clip(gq[5] + a[3] * MAX_REL_ORN, -0.8, 0.8)
+        pitch = jnp.clip(gq[4] + a[4] * MAX_REL_ORN, -0.8, 0.8)
+        yaw = jnp.clip(gq[3] + a[5] * MAX_REL_ORN, -3.3, 3.3)
+        grip = jnp.where(a[6] > 0, 1.0, -1.0)
+        d = state.data.replace(ctrl=self._ctrl(jnp.concatenate([pos, jnp.stack([yaw, pitch, roll])]), grip))
+
+        def body(d, _):
+            return mjx.step(self.mx, d), None
+
+        d, _ = jax.lax.scan(body, d, None, length=S.SUBSTEPS)
+        button = d.qpos[L.button]
+        pressed = button < T.BUTTON_PRESSED
+        led = jnp.where(pressed & ~state.latched, 1.0 - state.led, state.led)
+        latched = jnp.where(pressed, True, jnp.where(button > 0.5 * T.BUTTON_PRESSED, False, state.latched))
+        d = self._place_lights(d, d.qpos[L.switch] > T.SWITCH_ON, led > 0.5)
+        return EnvState(data=d, grip=grip, led=led, latched=latched, t=state.t + 1)
+
+    # ------------------------------------------------------------------ reading the state
+    def _scene_one(self, state: EnvState) -> SceneState:
+        L, d = self.layout, state.data
+        q = d.qpos
+        gq = q[self._gq]
+        return SceneState(
+            drawer=q[L.drawer], slider=q[L.slider], button=q[L.button], switch=q[L.switch],
+            lights=jnp.stack([(q[L.switch] > T.SWITCH_ON).astype(jnp.float32), state.led]),
+            block_pos=d.xpos[self._bb], block_mat=d.xmat[self._bb].reshape(3, 3, 3),
+            tcp=gq[:3], tcp_mat=d.xmat[L.gripper_body].reshape(3, 3),
+            angles=jnp.stack([gq[5], gq[4], gq[3]]), fingers=q[self._fq], grip=state.grip,
+        )
+
+    def _observe_one(self, state: EnvState) -> tuple[jax.Array, jax.Array]:
+        """(robot_obs (7,), scene_obs (24,)) float32."""
+        s = self._scene_one(state)
+        robot = jnp.concatenate([s.tcp, s.angles, s.grip[None]])
+        blocks = [jnp.concatenate([s.block_pos[i], euler_xyz(s.block_mat[i])]) for i in range(3)]
+        scene = jnp.concatenate([jnp.stack([s.slider, s.drawer, s.button, s.switch]), s.lights] + blocks)
+        return robot.astype(jnp.float32), scene.astype(jnp.float32)
+
+    def cpu_data(self, state: EnvState, i: int, d: mujoco.MjData | None = None) -> mujoco.MjData:
+        """World `i` of a batched state as a CPU `mujoco.MjData` (positions only, kinematics done)."""
+        d = mujoco.MjData(self.model) if d is None else d
+        d.qpos[:] = np.asarray(state.data.qpos[i])
+        d.mocap_pos[:] = np.asarray(state.data.mocap_pos[i])
+        mujoco.mj_kinematics(self.model, d)
+        return d

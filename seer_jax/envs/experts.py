@@ -1,0 +1,340 @@
+"""Scripted experts: state-based waypoint programs for every task, run per world inside jit.
+
+At the start of a subtask, `plan` turns the privileged scene state into up to `MAX_WAYPOINTS` waypoints
+(TCP position, yaw, gripper, tolerance, dwell). `act` then steers toward the current waypoint with the
+same 7-D relative actions a policy sends, and moves to the next one when the TCP is within tolerance and
+has dwelt there (or after `PHASE_TIMEOUT` steps, for pushes against something that stops the gripper).
+`ExpertConfig` sets the speed (a cap on |action|) and Gaussian action noise.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from seer_jax.envs import env as E
+from seer_jax.envs import scene as S
+from seer_jax.envs import tasks as T
+
+MAX_WAYPOINTS = 12
+PHASE_TIMEOUT = 45  # control steps
+Z_SAFE = 0.14  # travel height of the TCP
+OPEN, CLOSED = 1.0, -1.0
+# A waypoint row: x, y, z, yaw, grip, tolerance (m), dwell (steps).
+WP = 7
+# The plan id after the tasks: random motion (play data), 4 random waypoints with random gripper states.
+EXPLORE = len(T.TASKS)
+
+
+@dataclass(frozen=True)
+class ExpertConfig:
+    speed: float = 1.0  # cap on |action| per axis, in (0, 1]
+    noise: float = 0.0  # std of Gaussian noise added to the position/orientation actions
+
+    def __post_init__(self):
+        if not 0.0 < self.speed <= 1.0:
+            raise ValueError(f"expert speed must be in (0, 1], got {self.speed}")
+        if self.noise < 0:
+            raise ValueError(f"expert noise must be >= 0, got {self.noise}")
+
+
+@struct.dataclass
+class ExpertState:
+    plan: jax.Array  # (MAX_WAYPOINTS, WP)
+    n: jax.Array  # () number of waypoints
+    phase: jax.Array  # () current waypoint
+    t_phase: jax.Array  # () steps in this phase
+    t_reached: jax.Array  # () steps within tolerance in this phase
+
+
+def wrap_half(a):
+    """An angle modulo pi, in [-pi/2, pi/2): the two yaws that grasp a box across the same axis."""
+    return (a + jnp.pi / 2) % jnp.pi - jnp.pi / 2
+
+
+def _w(x, y, z, yaw, grip, tol=0.006, dwell=0):
+    return jnp.stack([jnp.asarray(v, jnp.float32) for v in (x, y, z, yaw, grip, tol, dwell)])
+
+
+def _pack(rows) -> tuple[jax.Array, jax.Array]:
+    n = len(rows)
+    rows = rows + [rows[-1]] * (MAX_WAYPOINTS - n)
+    return jnp.stack(rows), jnp.array(n, jnp.int32)
+
+
+class Planner:
+    """Waypoint programs for one variant's furniture."""
+
+    def __init__(self, f: T.Furniture):
+        self.f = f
+        dd = f.drawer_depth
+        self.handle_gap = dd / 2 + 0.018  # drawer centre -> centre of the hook gap behind the handle bar
+        self.handle_front = dd / 2 + 0.048  # drawer centre -> front face of the handle bar
+        self.door_handle_y = S.CAB_FRONT_Y - 0.006 - 0.035
+        self.door_handle_z = S.SHELF_Z + 0.07
+
+    # Common openings: back out of the cabinet, then rise to travel height, keeping the gripper as it is.
+    def _leave(self, s):
+        yaw = s.angles[2]
+        y = jnp.minimum(s.tcp[1], 0.10)
+        return [_w(s.tcp[0], y, s.tcp[2], yaw, s.grip, tol=0.02),
+                _w(s.tcp[0], y, jnp.maximum(s.tcp[2], Z_SAFE), yaw, s.grip, tol=0.02)]
+
+    def _grasp_yaw(self, p, i):
+        return wrap_half(p.yaw[i] + jnp.pi / 2)
+
+    def _grasp(self, s, p, i, yaw, lift):
+        b = s.block_pos[i]
+        gz = p.bottom[i] + 0.025
+        return [_w(b[0], b[1], Z_SAFE, yaw, OPEN, tol=0.01),
+                _w(b[0], b[1], gz + 0.03, yaw, OPEN, tol=0.006),
+                _w(b[0], b[1], gz, yaw, OPEN, tol=0.004),
+                _w(b[0], b[1], gz, yaw, CLOSED, tol=0.006, dwell=6),
+                _w(b[0], b[1], gz + lift, yaw, CLOSED, tol=0.01)]
+
+    def lift(self, s, p, i):
+        return _pack(self._leave(s) + self._grasp(s, p, i, self._grasp_yaw(p, i), 0.1))
+
+    def lift_slider(self, s, p, i):
+        b = s.block_pos[i]
+        yaw = self._grasp_yaw(p, i)  # blocks on the shelf lie along y: fingers close across x
+        gz = p.bottom[i] + 0.025
+        return _pack(self._leave(s) + [
+            _w(b[0], 0.08, gz + 0.012, yaw, OPEN, tol=0.01),
+            _w(b[0], b[1], gz + 0.012, yaw, OPEN, tol=0.005),
+            _w(b[0], b[1], gz, yaw, OPEN, tol=0.004),
+            _w(b[0], b[1], gz, yaw, CLOSED, tol=0.006, dwell=6),
+            _w(b[0], b[1], gz + 0.07, yaw, CLOSED, tol=0.01)])
+
+    def rotate(self, s, p, i, sign):
+        b = s.block_pos[i]
+        yaw = self._grasp_yaw(p, i)
+        gz = p.bottom[i] + 0.025
+        return _pack(self._leave(s) + self._grasp(s, p, i, yaw, 0.012)[:-1] + [
+            _w(b[0], b[1], gz + 0.012, yaw, CLOSED, tol=0.006),
+            _w(b[0], b[1], gz + 0.012, yaw + sign * jnp.pi / 2, CLOSED, tol=0.01),
+            _w(b[0], b[1], gz + 0.002, yaw + sign * jnp.pi / 2, CLOSED, tol=0.006),
+            _w(b[0], b[1], gz + 0.002, yaw + sign * jnp.pi / 2, OPEN, tol=0.01, dwell=5),
+            _w(b[0], b[1], Z_SAFE, yaw + sign * jnp.pi / 2, OPEN, tol=0.02)])
+
+    def push(self, s, p, i, sign):
+        b = s.block_pos[i]
+        m = s.block_mat[i]
+        ex = jnp.abs(m[0, 0]) * T.HALF[i, 0] + jnp.abs(m[0, 1]) * T.HALF[i, 1]
+        x0 = b[0] - sign * (ex + 0.03)
+        z = 0.024
+        return _pack(self._leave(s) + [
+            _w(x0, b[1], Z_SAFE, 0.0, CLOSED, tol=0.01),
+            _w(x0, b[1], z, 0.0, CLOSED, tol=0.005),
+            _w(b[0] + sign * 0.12, b[1], z, 0.0, CLOSED, tol=0.01),
+            _w(b[0] + sign * 0.12 - sign * 0.02, b[1], z, 0.0, CLOSED, tol=0.01),
+            _w(b[0] + sign * 0.10, b[1], Z_SAFE, 0.0, CLOSED, tol=0.02)])
+
+    def open_drawer(self, s):
+        f = self.f
+        x, y = f.drawer_x, f.drawer_y - s.drawer - self.handle_gap
+        y_end = f.drawer_y - 0.168 - self.handle_gap
+        return _pack(self._leave(s) + [
+            _w(x, y, Z_SAFE, 0.0, CLOSED, tol=0.008),
+            _w(x, y, 0.075, 0.0, CLOSED, tol=0.004),
+            _w(x, y, 0.045, 0.0, CLOSED, tol=0.005),
+            _w(x, y_end, 0.045, 0.0, CLOSED, tol=0.006),
+            _w(x, y_end, Z_SAFE, 0.0, CLOSED, tol=0.02)])
+
+    def close_drawer(self, s):
+        f = self.f
+        x = f.drawer_x
+        y = f.drawer_y - s.drawer - self.handle_front - 0.03
+        y_end = f.drawer_y - self.handle_front - 0.011 + 0.006
+        return _pack(self._leave(s) + [
+            _w(x, y, Z_SAFE, 0.0, CLOSED, tol=0.01),
+            _w(x, y, 0.05, 0.0, CLOSED, tol=0.006),
+            _w(x, y_end, 0.05, 0.0, CLOSED, tol=0.006),
+            _w(x, y_end - 0.03, 0.05, 0.0, CLOSED, tol=0.01),
+            _w(x, y_end - 0.03, Z_SAFE, 0.0, CLOSED, tol=0.02)])
+
+    def move_slider(self, s, sign):
+        f = self.f
+        hx = f.door_x0 + s.slider
+        x0 = hx - sign * 0.026
+        end = (S.SLIDER_RANGE[1] + 0.01) if sign > 0 else (S.SLIDER_RANGE[0] - 0.01)
+        x1 = f.door_x0 + end - sign * 0.026
+        y, z = self.door_handle_y, self.door_handle_z
+        return _pack(self._leave(s) + [
+            _w(x0, 0.09, z, 0.0, CLOSED, tol=0.01),
+            _w(x0, y, z, 0.0, CLOSED, tol=0.005),
+            _w(x1, y, z, 0.0, CLOSED, tol=0.008),
+            _w(x1, 0.09, z, 0.0, CLOSED, tol=0.01)])
+
+    def switch(self, s, sign):
+        f = self.f
+        sx, sy = f.switch_xy
+        kx = sx + s.switch
+        x0 = kx - sign * 0.031
+        end = (S.SWITCH_RANGE[1] + 0.008) if sign > 0 else (S.SWITCH_RANGE[0] - 0.008)
+        x1 = sx + end - sign * 0.031
+        return _pack(self._leave(s) + [
+            _w(x0, sy, Z_SAFE, 0.0, CLOSED, tol=0.01),
+            _w(x0, sy, 0.036, 0.0, CLOSED, tol=0.005),
+            _w(x1, sy, 0.036, 0.0, CLOSED, tol=0.006),
+            _w(x1, sy, Z_SAFE, 0.0, CLOSED, tol=0.02)])
+
+    def button(self, s):
+        bx, by = self.f.button_xy
+        return _pack(self._leave(s) + [
+            _w(bx, by, Z_SAFE, 0.0, CLOSED, tol=0.01),
+            _w(bx, by, 0.07, 0.0, CLOSED, tol=0.006),
+            _w(bx, by, 0.030, 0.0, CLOSED, tol=0.016, dwell=2),
+            _w(bx, by, 0.10, 0.0, CLOSED, tol=0.02)])
+
+    def _held(self, p):
+        return jnp.argmax(p.grasped())
+
+    def _release(self, s, p, i, dest_xy, surface_z, yaw, via_front=False):
+        """Carry held block i so that it rests at dest_xy on a surface at surface_z, and let go."""
+        off = s.tcp - s.block_pos[i]
+        below = s.tcp[2] - p.bottom[i]  # TCP height above the block's lowest point
+        x, y = dest_xy[0] + off[0], dest_xy[1] + off[1]
+        z_rel = surface_z + 0.01 + below
+        if via_front:
+            z_in = surface_z + 0.022 + below
+            return self._leave(s) + [
+                _w(x, 0.08, z_in, yaw, CLOSED, tol=0.01),
+                _w(x, y, z_in, yaw, CLOSED, tol=0.006),
+                _w(x, y, z_rel, yaw, CLOSED, tol=0.005),
+                _w(x, y, z_rel, yaw, OPEN, tol=0.01, dwell=6),
+                _w(x, 0.08, z_rel, yaw, OPEN, tol=0.01)]
+        return self._leave(s) + [
+            _w(x, y, Z_SAFE, yaw, CLOSED, tol=0.01),
+            _w(x, y, z_rel, yaw, CLOSED, tol=0.005),
+            _w(x, y, z_rel, yaw, OPEN, tol=0.01, dwell=6),
+            _w(x, y, Z_SAFE, yaw, OPEN, tol=0.02)]
+
+    def _free_spot(self, s, i, candidates):
+        """The candidate (K, 2) farthest from the other blocks."""
+        others = jnp.where((jnp.arange(3) == i)[:, None], 1e3, s.block_pos[:, :2])
+        dist = jnp.min(jnp.linalg.norm(candidates[:, None, :] - others[None], axis=-1), axis=1)
+        return candidates[jnp.argmax(dist)]
+
+    def place_drawer(self, s, p):
+        f = self.f
+        i = self._held(p)
+        cy = f.drawer_y - s.drawer
+        cand = jnp.array([[f.drawer_x + dx, cy] for dx in (-0.07, 0.0, 0.07)])
+        dest = self._free_spot(s, i, cand)
+        return _pack(self._release(s, p, i, dest, S.DRAWER_FLOOR_Z + 0.002, s.angles[2]))
+
+    def place_slider(self, s, p):
+        f = self.f
+        i = self._held(p)
+        right_open = s.slider < 0.5 * S.SLIDER_RANGE[1]
+        dest = jnp.array([f.cabinet_x + jnp.where(right_open, 0.14, -0.14), f.cabinet_y])
+        yaw = jnp.round(s.angles[2] / jnp.pi) * jnp.pi  # fingers across x: the block's long side along y
+        return _pack(self._release(s, p, i, dest, S.SHELF_Z, yaw, via_front=True))
+
+    def stack(self, s, p):
+        i = self._held(p)
+        desk = p.on_desk() & (jnp.arange(3) != i)
+        d = jnp.where(desk, jnp.linalg.norm(s.block_pos[:, :2] - s.block_pos[i, :2], axis=-1), 1e3)
+        j = jnp.argmin(d)
+        return _pack(self._release(s, p, i, s.block_pos[j, :2], p.top[j], s.angles[2]))
+
+    def unstack(self, s, p):
+        st = p.stacked()
+        i = jnp.argmax(jnp.any(st, axis=1))
+        yaw = self._grasp_yaw(p, i)
+        grasp = self._grasp(s, p, i, yaw, 0.06)
+        spot = self._free_spot(s, i, jnp.asarray(E.TABLE_SLOTS, jnp.float32))
+        gz = 0.025 + 0.01
+        return _pack(self._leave(s) + grasp + [
+            _w(spot[0], spot[1], Z_SAFE, yaw, CLOSED, tol=0.01),
+            _w(spot[0], spot[1], gz, yaw, CLOSED, tol=0.005),
+            _w(spot[0], spot[1], gz, yaw, OPEN, tol=0.01, dwell=5),
+            _w(spot[0], spot[1], Z_SAFE, yaw, OPEN, tol=0.02)])
+
+    def explore(self, s, key):
+        k1, k2, k3 = jax.random.split(key, 3)
+        pos = jax.random.uniform(k1, (4, 3), minval=jnp.array([-0.35, -0.25, 0.05]),
+                                 maxval=jnp.array([0.35, 0.08, 0.25]))
+        yaw = jax.random.uniform(k2, (4,), minval=-1.5, maxval=1.5)
+        grip = jnp.where(jax.random.bernoulli(k3, 0.5, (4,)), OPEN, CLOSED)
+        return _pack(self._leave(s) + [_w(pos[j, 0], pos[j, 1], pos[j, 2], yaw[j], grip[j], tol=0.02, dwell=2)
+                                       for j in range(4)])
+
+    def branches(self):
+        """One function (scene, predicates) -> (plan, n) per task, in `TASKS` order."""
+        b = {
+            "open_drawer": lambda s, p: self.open_drawer(s),
+            "close_drawer": lambda s, p: self.close_drawer(s),
+            "move_slider_left": lambda s, p: self.move_slider(s, -1.0),
+            "move_slider_right": lambda s, p: self.move_slider(s, 1.0),
+            "turn_on_lightbulb": lambda s, p: self.switch(s, 1.0),
+            "turn_off_lightbulb": lambda s, p: self.switch(s, -1.0),
+            "turn_on_led": lambda s, p: self.button(s),
+            "turn_off_led": lambda s, p: self.button(s),
+            "place_in_drawer": self.place_drawer,
+            "place_in_slider": self.place_slider,
+            "stack_block": self.stack,
+            "unstack_block": self.unstack,
+        }
+        for i, c in enumerate(T.COLORS):
+            b[f"lift_{c}_block_table"] = lambda s, p, i=i: self.lift(s, p, i)
+            b[f"lift_{c}_block_drawer"] = lambda s, p, i=i: self.lift(s, p, i)
+            b[f"lift_{c}_block_slider"] = lambda s, p, i=i: self.lift_slider(s, p, i)
+            for side, sign in (("left", 1.0), ("right", -1.0)):
+                b[f"rotate_{c}_block_{side}"] = lambda s, p, i=i, g=sign: self.rotate(s, p, i, g)
+            for side, sign in (("left", -1.0), ("right", 1.0)):
+                b[f"push_{c}_block_{side}"] = lambda s, p, i=i, g=sign: self.push(s, p, i, g)
+        return [b[t] for t in T.TASKS]
+
+
+class ScriptedExpert:
+    """Batched experts for one environment: `start(scene, task_ids, keys)` plans a subtask (or `EXPLORE`),
+    `act(state, scene, keys)` gives actions (N, 7)."""
+
+    def __init__(self, env: E.PlayTableEnv, config: ExpertConfig = ExpertConfig()):
+        self.env, self.config = env, config
+        planner = Planner(env.furniture)
+        f = env.furniture
+        branches = [lambda s, k, fn=fn: fn(s, T.Predicates(f, s)) for fn in planner.branches()]
+        branches.append(lambda s, k: planner.explore(s, k))
+
+        def plan_one(scene, task, key):
+            plan, n = jax.lax.switch(task, branches, scene, key)
+            z = jnp.zeros((), jnp.int32)
+            return ExpertState(plan=plan, n=n, phase=z, t_phase=z, t_reached=z)
+
+        self.start = jax.jit(jax.vmap(plan_one))
+        self.act = jax.jit(jax.vmap(self._act_one))
+        self.finished = jax.jit(jax.vmap(lambda st: st.phase >= st.n))
+
+    def restart(self, old: ExpertState, new: ExpertState, mask) -> ExpertState:
+        """Take the freshly planned `new` where `mask` is set, keep `old` elsewhere."""
+        return jax.tree_util.tree_map(lambda a, b: jnp.where(mask.reshape((-1,) + (1,) * (a.ndim - 1)), b, a),
+                                      old, new)
+
+    def _act_one(self, st: ExpertState, scene: E.SceneState, key: jax.Array):
+        cfg = self.config
+        w = st.plan[jnp.minimum(st.phase, st.n - 1)]
+        err = w[:3] - scene.tcp
+        yaw_err = w[3] - scene.angles[2]
+        cap = cfg.speed
+        a_pos = jnp.clip(err / E.MAX_REL_POS, -cap, cap)
+        a_orn = jnp.clip(jnp.stack([-scene.angles[0], -scene.angles[1], yaw_err]) / E.MAX_REL_ORN, -cap, cap)
+        noise = cfg.noise * jax.random.normal(key, (6,))
+        a = jnp.concatenate([jnp.clip(a_pos + noise[:3], -1, 1), jnp.clip(a_orn + noise[3:], -1, 1), w[4][None]])
+        reached = (jnp.linalg.norm(err) < w[5]) & (jnp.abs(yaw_err) < 0.08)
+        t_reached = jnp.where(reached, st.t_reached + 1, 0)
+        done_phase = ((t_reached > w[6]) | (st.t_phase >= PHASE_TIMEOUT)) & (st.phase < st.n)
+        phase = jnp.where(done_phase, st.phase + 1, st.phase)
+        st = st.replace(phase=phase, t_phase=jnp.where(done_phase, 0, st.t_phase + 1),
+                        t_reached=jnp.where(done_phase, 0, t_reached))
+        return st, a
+
+
+def task_ids(names) -> np.ndarray:
+    return np.array([T.task_id(n) for n in names], np.int32)
