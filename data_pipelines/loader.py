@@ -238,8 +238,11 @@ class SeerIterator:
         self._thread = None
 
     def close(self) -> None:
+        """Stop the background thread and release the readers (call before the interpreter exits)."""
         self._stop()
         self._executor.shutdown(wait=True)
+        for pool in self.pools:
+            pool.close()
 
     def __iter__(self):
         return self

@@ -150,6 +150,11 @@ class WindowPool:
             self.frames -= len(e.traj)
         return e.traj, start
 
+    def close(self) -> None:
+        """Release the reader (its tf.data pipeline) and the pool's frames."""
+        self._items.close()
+        self.entries, self.frames = [], 0
+
     # -------------------------------------------------------------------------------------- resuming
     def state(self) -> dict:
         return {"epoch": self.next_epoch, "cursor": self.next_cursor,
