@@ -25,7 +25,9 @@ STATS = {"mode": "mean_std", "fixed_scale": [1.0] * 6,
 
 @pytest.fixture(scope="module")
 def params():
-    return init_params(M, jax.random.key(0))
+    p = init_params(M, jax.random.key(0))
+    # trained [INV] tokens differ per chunk step; at init they are all zero (and so are the chunk's steps)
+    return {**p, "inv_tokens": jax.random.normal(jax.random.key(1), p["inv_tokens"].shape)}
 
 
 @pytest.fixture(scope="module")
@@ -112,19 +114,25 @@ def test_execution_modes_through_the_policy(params, table):
     assert not CFG.eval.temporal_ensembling and get_preset("libero_finetune").eval.temporal_ensembling
     assert CFG.eval.ensembling_temp == 0.01
     rng = np.random.default_rng(3)
-    chunks = []
-    for t in range(K + 2):
+    chunks, start, reset_at = [], np.zeros(2, int), K + 1  # world 1 starts a new episode at reset_at
+    for t in range(K + 4):
         obs = _obs(rng, 2)
+        if t == reset_at:
+            first.reset(np.array([False, True]))
+            ens.reset(np.array([False, True]))
+            start[1] = t
         a, b = first.infer(obs), ens.infer(obs)
         np.testing.assert_allclose(a["chunk"], b["chunk"], atol=1e-6)
+        assert np.abs(a["chunk"][:, 1:] - a["chunk"][:, :1]).max() > 1e-3  # the chunk's steps differ
         chunks.append(a["chunk"])
         np.testing.assert_allclose(a["actions"][:, :6], a["chunk"][:, 0, :6], atol=1e-6)
         np.testing.assert_array_equal(a["actions"][:, 6], np.where(a["chunk"][:, 0, 6] > 0.5, 1.0, -1.0))
-        preds = [chunks[t - i][:, i] for i in range(min(A, t + 1))][::-1]  # oldest first
-        w = np.exp(-temp * np.arange(len(preds)))
-        avg = np.tensordot(w / w.sum(), np.stack(preds), axes=1)  # de-normalisation is affine: average commutes
-        np.testing.assert_allclose(b["actions"][:, :6], avg[:, :6], atol=1e-5)
-        np.testing.assert_array_equal(b["actions"][:, 6], np.where(avg[:, 6] > 0.5, 1.0, -1.0))
+        for w_i in range(2):
+            preds = [chunks[t - i][w_i, i] for i in range(min(A, t - start[w_i] + 1))][::-1]  # oldest first
+            w = np.exp(-temp * np.arange(len(preds)))
+            avg = (w / w.sum()) @ np.stack(preds)  # de-normalisation is affine: the average commutes with it
+            np.testing.assert_allclose(b["actions"][w_i, :6], avg[:6], atol=1e-5)
+            assert b["actions"][w_i, 6] == (1.0 if avg[6] > 0.5 else -1.0)
 
 
 def test_gripper_threshold():
