@@ -273,3 +273,13 @@ def test_gripper_width_state(table):
     obs = _obs(np.random.default_rng(0), 1)
     obs["state"] = np.zeros((1, 8), np.float32)
     assert policy.step(obs).shape == (1, 7)
+
+
+def test_matches_the_evaluation_protocol(params, table):
+    """The sim evaluation drives any object with reset(done_mask) and step(obs) -> (N, 7)."""
+    policies = pytest.importorskip("seer_jax.evaluate.policies")
+    policy = Policy.from_params(params, CFG, num_worlds=2, instruction_features=table)
+    assert isinstance(policy, policies.Policy)
+    obs = {**_obs(np.random.default_rng(0), 2), "privileged": {"task_id": np.zeros(2, np.int32)}}  # extra keys pass
+    policy.reset(np.array([True, False]))
+    assert policy.step(obs).shape == (2, 7)
