@@ -41,6 +41,7 @@ def run(args: argparse.Namespace) -> int:
         result = train(cfg, args.out, resume=args.resume, stop_at=args.stop_at,
                        eval_hook=_hook(args.eval_hook) if args.eval_hook else None,
                        sim_eval_every=args.sim_eval_every, eval_batches=args.eval_batches,
+                       train_split=args.train_split, val_split=args.val_split,
                        progress=not args.no_progress, tensorboard=not args.no_tensorboard)
     except TrainError as e:
         raise SystemExit(f"seer-jax train: {e}")
@@ -61,6 +62,8 @@ def register(subparsers, name: str, help_text: str) -> None:
     p.add_argument("--eval-hook", metavar="MODULE:FUNCTION",
                    help="a callable (params, config, step) -> {metric: value}, e.g. a batched sim rollout")
     p.add_argument("--sim-eval-every", type=int, help="steps between --eval-hook calls (default train.eval_every)")
+    p.add_argument("--train-split", default="train", help="TFDS split to train on (slices allowed: train[:95%%])")
+    p.add_argument("--val-split", default="val", help="TFDS split for the validation loss (train.eval_every > 0)")
     p.add_argument("--eval-batches", type=int, default=4, help="validation batches per evaluation")
     p.add_argument("--distributed", choices=("auto", "on", "off"), default="auto",
                    help="jax.distributed.initialize(): auto = when launched multi-process (SLURM, MPI, TPU pod, "

@@ -38,7 +38,7 @@ from seer_jax.train.text import InstructionTokenizer
 # Fields a resumed run may change: they do not affect what is computed.
 OPERATIONAL = {"train": ("log_every", "eval_every", "checkpoint_every", "keep_last", "keep_every")}
 
-# (config, split, batch_size, process_index, process_count, seed) -> per-host iterator with state()/restore()
+# (config, split, per-host batch_size, process_index, process_count, seed[, stats=]) -> iterator with state()/restore()
 SourceFactory = Callable[..., object]
 EvalHook = Callable[[dict, Config, int], dict]
 
@@ -64,6 +64,35 @@ def resume_config(saved: Config, given: Config) -> Config:
     return merged
 
 
+def check_config(cfg: Config) -> None:
+    """Stop with a TrainError naming the field when the config cannot train (before anything is built)."""
+    t, m, d = cfg.train, cfg.model, cfg.data
+    problems = []
+    if not 0 <= t.warmup_steps <= t.total_steps:
+        problems.append(f"train.warmup_steps={t.warmup_steps} must lie in [0, train.total_steps={t.total_steps}]")
+    if t.grad_accum < 1 or t.batch_size % (t.grad_accum * jax.process_count()):
+        problems.append(f"train.batch_size={t.batch_size} must be divisible by train.grad_accum={t.grad_accum} x "
+                        f"{jax.process_count()} processes")
+    else:
+        micro, shards = t.batch_size // t.grad_accum, None
+        try:
+            shards = parallel.num_batch_shards(parallel.mesh_from_config(t))
+        except ValueError as e:
+            problems.append(f"train.mesh_data/mesh_fsdp: {e}")
+        if shards and micro % shards:
+            problems.append(f"the micro-batch train.batch_size / train.grad_accum = {micro} must be divisible by the "
+                            f"{shards} devices of the mesh")
+    need = max(m.seq_len, m.supervised_steps + d.future_steps)
+    if d.window < need:
+        problems.append(f"data.window={d.window} < {need} = max(K={m.seq_len}, K'={m.supervised_steps} + "
+                        f"n={d.future_steps}): the foresight targets would leave the window")
+    for name in ("log_every", "checkpoint_every"):
+        if getattr(t, name) < 1:
+            problems.append(f"train.{name} must be >= 1")
+    if problems:
+        raise TrainError("the config cannot train:\n  " + "\n  ".join(problems))
+
+
 def _sharded_targets(abstract, shardings):
     return jax.tree.map(lambda a, s: jax.ShapeDtypeStruct(a.shape, a.dtype, sharding=s), abstract, shardings)
 
@@ -85,8 +114,13 @@ def _load_init_params(cfg: Config, mesh, fresh_shardings_fn, logger: RunLogger, 
     return params
 
 
-def open_source(cfg: Config, split: str, batch_size: int, process_index: int, process_count: int, seed: int):
-    """The data source for `cfg.data.datasets`: "synthetic" (in memory), else the data pipelines."""
+def open_source(cfg: Config, split: str, batch_size: int, process_index: int, process_count: int, seed: int,
+                stats: list | None = None):
+    """This process's data source: `batch_size` windows per batch (its share of the global batch).
+
+    `cfg.data.datasets == ("synthetic",)` gives the in-memory stand-in; anything else goes to the data
+    pipelines (`data_pipelines.loader.make_iterator`), with the normalisation `stats` of a resumed run.
+    """
     if tuple(cfg.data.datasets) == ("synthetic",):
         from seer_jax.train.synthetic import SyntheticSource
 
@@ -95,22 +129,31 @@ def open_source(cfg: Config, split: str, batch_size: int, process_index: int, pr
     if not cfg.data.datasets and not cfg.data.mixture:
         raise TrainError("no training data: give --data DIR... (or --data synthetic)")
     try:
-        from data_pipelines import make_iterator
+        from data_pipelines.loader import make_iterator
     except ImportError as e:
         raise TrainError(f"the data pipelines cannot be imported ({e}); install seer-jax[data]") from e
-    return make_iterator(cfg, split=split, batch_size=batch_size, process_index=process_index,
-                         process_count=process_count, seed=seed)
+    return make_iterator(cfg, split=split, batch_size=batch_size * process_count, process_index=process_index,
+                         process_count=process_count, seed=seed, stats=stats)
 
 
-def _norm_stats(source):
-    stats = getattr(source, "norm_stats", None)
-    return stats() if callable(stats) else stats
+def _data_metadata(source):
+    """What the source says must travel with the checkpoint (datasets, normalisers, stats), or None."""
+    meta = getattr(source, "metadata", None)
+    return meta() if callable(meta) else meta
+
+
+def _saved_stats(meta: dict | None) -> list | None:
+    """The per-dataset stats inside a checkpoint's norm_stats item, to rebuild the same normalisers."""
+    if not meta or "datasets" not in meta:
+        return None
+    return [d.get("stats") for d in meta["datasets"]]
 
 
 def train(cfg: Config, out_dir: str | Path, *, resume: bool = False, stop_at: int | None = None,
           make_source: SourceFactory = open_source, tokenizer: Callable | None = None,
           eval_hook: EvalHook | None = None, sim_eval_every: int | None = None, eval_batches: int = 4,
-          progress: bool = True, tensorboard: bool = True) -> dict:
+          train_split: str = "train", val_split: str = "val", progress: bool = True,
+          tensorboard: bool = True) -> dict:
     """Train `cfg` into `out_dir`; returns {"step", "train": last train metrics, "val": last val metrics}."""
     run_dir = Path(out_dir).expanduser().absolute()
     t = cfg.train
@@ -123,6 +166,7 @@ def train(cfg: Config, out_dir: str | Path, *, resume: bool = False, stop_at: in
     if latest is not None:
         cfg = resume_config(manager.restore(latest, load_params=False)["config"], cfg)
         t = cfg.train
+    check_config(cfg)
     optimizer = make_optimizer(t)
     abstract = abstract_state(cfg, optimizer)
     shardings = state_shardings(abstract, mesh)
@@ -135,13 +179,14 @@ def train(cfg: Config, out_dir: str | Path, *, resume: bool = False, stop_at: in
     logger.message(f"mesh {dict(mesh.shape)} over {jax.device_count()} devices, {jax.process_count()} processes; "
                    f"batch {t.batch_size} = {t.grad_accum} x {t.batch_size // t.grad_accum}")
 
-    data_state = None
+    data_state = saved_stats = None
     if latest is not None:
         targets = _sharded_targets(abstract, shardings)
         got = manager.restore(latest, shardings={**shardings.params, **shardings.frozen},
                               train_state_target={"opt_state": targets.opt_state, "step": targets.step,
                                                   "rng": targets.rng})
         state, data_state = state_from_checkpoint(got["params"], got["train_state"]), got["data_state"]
+        saved_stats = _saved_stats(got["norm_stats"])
         logger.message(f"resumed from {manager.directory}/{latest}")
     elif t.init_from:
         fresh = lambda: fresh_params(cfg, shardings)
@@ -151,15 +196,17 @@ def train(cfg: Config, out_dir: str | Path, *, resume: bool = False, stop_at: in
 
     tokenize = InstructionTokenizer(tokenizer, cfg.model.text_context)
     pi, pc = jax.process_index(), jax.process_count()
-    source = make_source(cfg, "train", per_host, pi, pc, cfg.data.seed)
+    stats_kw = {"stats": saved_stats} if saved_stats is not None else {}
+    source = make_source(cfg, train_split, per_host, pi, pc, cfg.data.seed, **stats_kw)
     batches = GlobalBatches(source, cfg, mesh, tokenize)
     if data_state is not None:
         batches.restore(data_state)
-    norm_stats = _norm_stats(source)
+    norm_stats = _data_metadata(source)
     train_step = make_train_step(cfg, mesh, optimizer, shardings)
     val = val_start = eval_step = predict = None
     if t.eval_every:
-        val = GlobalBatches(make_source(cfg, "val", per_host, pi, pc, cfg.data.seed), cfg, mesh, tokenize)
+        val = GlobalBatches(make_source(cfg, val_split, per_host, pi, pc, cfg.data.seed, **stats_kw), cfg, mesh,
+                            tokenize)
         val_start = val.state()
         eval_step, predict = make_eval_step(cfg, mesh, shardings), make_predict(cfg, mesh, shardings)
     sim_every = sim_eval_every or t.eval_every
@@ -188,6 +235,10 @@ def train(cfg: Config, out_dir: str | Path, *, resume: bool = False, stop_at: in
     finally:
         manager.close()
         logger.close()
+        for it in (batches, val):
+            close = getattr(it.source if it is not None else None, "close", None)
+            if close is not None:
+                close()
     return result
 
 
