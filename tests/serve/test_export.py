@@ -154,3 +154,33 @@ def test_cli_random_init_export(tmp_path, capsys):
     with pytest.raises(SystemExit, match="not empty"):
         cli_main(["export", "--preset", "tiny", "--random-init", "--out", str(out)])
     assert Policy.from_export(out, 2).step(_episode(2, 1)[0]).shape == (2, 7)
+
+
+def test_cli_exports_a_checkpoint_with_the_chosen_normaliser(params, tmp_path):
+    from seer_jax.train.checkpoint import save_checkpoint
+
+    droid = {"mode": "fixed", "fixed_scale": [50.0] * 3 + [20.0] * 3, "action_stats": {}}
+    meta = {"datasets": [{"name": "droid", "normalization": droid}, {"name": "calvin", "normalization": STATS}]}
+    save_checkpoint(tmp_path / "ckpt", 3, params, CFG, norm_stats=meta)
+    with pytest.raises(SystemExit, match="choose one"):
+        cli_main(["export", "--checkpoint", str(tmp_path / "ckpt"), "--out", str(tmp_path / "a")])
+    assert cli_main(["export", "--checkpoint", str(tmp_path / "ckpt"), "--dataset", "droid",
+                     "--out", str(tmp_path / "b")]) == 0
+    manifest = json.loads((tmp_path / "b" / "manifest.json").read_text())
+    assert manifest["source"]["step"] == 3 and manifest["norm_dataset"] == "droid"
+    episode = _episode(1, 3)
+    # instructions go through the exported text encoder here, and through the Flax one below
+    got = _run(load_export(tmp_path / "b", tokenizer=_char_tokenizer).policy(1), episode, -1)
+    want = _run(Policy.from_params(params, CFG, droid, tokenizer=_char_tokenizer), episode, -1)
+    np.testing.assert_allclose(got, want, atol=1e-5)
+    # tanh outputs in [-1, 1] times DROID's 0.02 (position) and 0.05 (orientation)
+    assert np.abs(got[..., :3]).max() <= 0.02 + 1e-6 and np.abs(got[..., 3:6]).max() <= 0.05 + 1e-6
+
+
+def _char_tokenizer(texts):
+    """Stand-in ids (character codes, EOT the largest id) so the test needs no BPE vocabulary."""
+    ids = np.zeros((len(texts), M.text_context), np.int32)
+    for i, t in enumerate(texts):
+        ids[i, :len(t)] = [ord(c) for c in t]
+        ids[i, len(t)] = M.text_vocab_size - 1
+    return ids
