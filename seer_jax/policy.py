@@ -197,10 +197,9 @@ def make_step_fn(cfg, *, cache_history: bool = True, temporal_ensembling: bool =
             image_tokens, state_tokens = buf_images, buf_state
         else:
             image_tokens, state_tokens = m.encode_images(buf_images), m.encode_state(buf_state)
-        out = m.predict(lang, state_tokens, image_tokens, foresight=False)
-        newest = (jnp.arange(lang.shape[0]), new_count - 1)
-        arm = out["arm"][newest]  # (N, A, 6)
-        prob = jax.nn.sigmoid(out["gripper_logits"][newest].astype(jnp.float32))  # (N, A, 1)
+        out = m.predict_newest(lang, state_tokens, image_tokens, new_count - 1)  # readouts of the newest step
+        arm = out["arm"]  # (N, A, 6)
+        prob = jax.nn.sigmoid(out["gripper_logits"].astype(jnp.float32))  # (N, A, 1)
         return lang, new_count, {"images": buf_images, "state": buf_state}, jnp.concatenate([arm, prob], -1)
 
     def step(params, norm, cache, inputs):

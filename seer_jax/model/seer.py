@@ -135,6 +135,31 @@ class Seer(nn.Module):
             out["foresight"] = self.foresight_decoder(frs).reshape(b, k, 2, c.num_patches, c.patch_dim)
         return out
 
+    def predict_newest(self, lang, state_tokens, image_tokens, newest):
+        """Readouts of one timestep per sample, `newest` (B,) int: the [INV] outputs equal `predict`'s at
+        that index. Control needs only the newest step, and since no token attends to another step's
+        readouts, the sequence keeps group A of every step plus one block of readouts: 181 tokens instead
+        of 370 for `seer` at K=10. The mask is the matching sub-mask of the full one, per sample."""
+        c = self.cfg
+        b, k = image_tokens.shape[:2]
+        d = c.hidden_dim
+        lay = attention_mask.layout_of(c)
+        group_a = jnp.concatenate([
+            jnp.broadcast_to(lang[:, None, None, :], (b, k, 1, d)), state_tokens[:, :, None, :], image_tokens], axis=2)
+        group_a = (group_a + self.timestep_embedding[:, :k]).reshape(b, k * lay.num_a, d)
+        pos = self.timestep_embedding[0, :, 0][newest]  # (B, D)
+        readouts = jnp.concatenate([self.frs_tokens, self.inv_tokens], axis=2)[0, 0] + pos[:, None]
+        x = self.embedding_norm(jnp.concatenate([group_a, readouts], axis=1))
+        t = lay.tokens_per_step
+        a_idx = (np.arange(k)[:, None] * t + np.arange(lay.num_a)).reshape(-1)  # group A of every step
+        idx = jnp.concatenate([jnp.broadcast_to(jnp.asarray(a_idx), (b, a_idx.size)),
+                               newest[:, None] * t + jnp.arange(lay.num_a, t)], axis=1)
+        full = jnp.asarray(attention_mask.build_mask(c, seq_len=k))
+        mask = full[idx[:, :, None], idx[:, None, :]][:, None]  # (B, 1, L', L')
+        x = self.backbone(x, mask, True).astype(jnp.float32)
+        arm, gripper_logits = self.action_decoder(x[:, k * lay.num_a + 2 * lay.num_frs:])
+        return {"arm": arm, "gripper_logits": gripper_logits}
+
     def __call__(self, images, state, text_tokens=None, text_features=None, mask=None,
                  deterministic: bool = True, foresight: bool = True, vision_features=None):
         """Pixels `images`, or precomputed MAE `vision_features` (frozen-feature mode) with `images=None`."""

@@ -170,3 +170,22 @@ def test_frozen_feature_path_equals_pixel_path(tiny):
     np.testing.assert_allclose(np.asarray(a["arm"]), np.asarray(b["arm"]), atol=1e-6)
     with pytest.raises(ValueError, match="vision features must be"):
         model.apply({"params": params}, None, state, text_tokens=tokens, vision_features=feats[..., :8])
+
+
+def test_predict_newest_equals_full_predict(tiny):
+    cfg, params = tiny
+    images, state, tokens = _inputs(cfg, 3)
+    model = Seer(cfg)
+
+    def both(p, i, s, t, newest):
+        def f(m):
+            lang, st, it = m.encode_text(t), m.encode_state(s), m.encode_images(i)
+            return m.predict(lang, st, it), m.predict_newest(lang, st, it, newest)
+        return model.apply({"params": p}, method=f)
+
+    newest = jnp.asarray([0, 2, cfg.seq_len - 1])
+    full, last = jax.jit(both)(params, images, state, tokens, newest)
+    rows = jnp.arange(3)
+    np.testing.assert_allclose(np.asarray(last["arm"]), np.asarray(full["arm"][rows, newest]), atol=1e-5)
+    np.testing.assert_allclose(np.asarray(last["gripper_logits"]), np.asarray(full["gripper_logits"][rows, newest]),
+                               atol=1e-5)
