@@ -5,6 +5,8 @@
 
 from __future__ import annotations
 
+import argparse
+
 
 def _stats(args) -> int:
     from data_pipelines import stats
@@ -42,21 +44,32 @@ def _inspect(args) -> int:
     return 0
 
 
+class _LazyBuildSim(argparse.ArgumentParser):
+    """`build-sim`'s parser, loaded only when that command runs: `seer_jax.envs.build_data` imports JAX and
+    MuJoCo, which the other data commands do not need (and MuJoCo with OSMesa crashes TensorFlow at exit)."""
+
+    def parse_known_args(self, args=None, namespace=None):
+        try:
+            from seer_jax.envs.build_data import add_parser
+        except ImportError as e:
+            reason = str(e)
+
+            def missing(_args) -> int:
+                print(f"seer-jax data build-sim needs the MJX playtable (the sim extra: pip install "
+                      f"'seer-jax[sim]'); import failed: {reason}")
+                return 2
+
+            namespace = namespace if namespace is not None else argparse.Namespace()
+            namespace.func = missing
+            return namespace, []
+        holder = argparse.ArgumentParser(prog=self.prog.rsplit(" ", 1)[0])
+        return add_parser(holder.add_subparsers()).parse_known_args(args, namespace)
+
+
 def _add_build_sim(sub) -> None:
-    try:
-        from seer_jax.envs.build_data import add_parser
-    except ImportError as e:
-        reason = str(e)
-
-        def missing(args) -> int:
-            print(f"seer-jax data build-sim needs the MJX playtable (the sim extra: pip install 'seer-jax[sim]'); "
-                  f"import failed: {reason}")
-            return 2
-
-        p = sub.add_parser("build-sim", help="build MJX playtable demonstrations (needs the sim extra)")
-        p.set_defaults(func=missing)
-        return
-    add_parser(sub)
+    p = sub.add_parser("build-sim", help="build MJX playtable demonstrations (seer_jax.envs.build_data; the sim extra)",
+                       add_help=False)
+    p.__class__ = _LazyBuildSim
 
 
 def register(subparsers, name: str, help_text: str) -> None:

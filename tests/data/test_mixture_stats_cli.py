@@ -96,8 +96,12 @@ def test_inspect_command(two_sets, tmp_path, capsys):
 
 
 def test_build_sim_is_always_listed(capsys):
+    import sys
+    loaded_before = "seer_jax.envs.build_data" in sys.modules
     with pytest.raises(SystemExit) as e:
         main(["data", "--help"])
     assert e.value.code == 0
+    if not loaded_before:  # the playtable (JAX, MuJoCo) is imported only when build-sim runs
+        assert "seer_jax.envs.build_data" not in sys.modules
     out = capsys.readouterr().out
     assert all(c in out for c in ("stats", "convert-libero", "convert-calvin", "inspect", "build-sim"))
