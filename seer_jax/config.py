@@ -226,7 +226,7 @@ def _presets() -> dict[str, Config]:
     # CALVIN ABC-D (reference section 0). Step counts: 20 epochs of the nominal batch count.
     p["calvin_pretrain"] = Config(
         "calvin_pretrain", replace(SEER, seq_len=14, **PRETRAIN_FLAGS),
-        DataConfig(datasets=("calvin",), window=17, language="no lang"),
+        DataConfig(datasets=("calvin_play",), window=17, language="no lang"),
         _pt(batch=640, warmup=1523, total=20 * 1523))
     p["calvin_finetune"] = Config(
         "calvin_finetune", SEER, calvin_data,
@@ -234,7 +234,7 @@ def _presets() -> dict[str, Config]:
     p["calvin_scratch"] = Config("calvin_scratch", SEER, calvin_data, _ft(batch=512))
     p["calvin_large_pretrain"] = Config(
         "calvin_large_pretrain", replace(SEER_LARGE, seq_len=14, attn_robot_proprio_state=True, **PRETRAIN_FLAGS),
-        DataConfig(datasets=("calvin",), window=17, language="no lang"), _pt(batch=512))
+        DataConfig(datasets=("calvin_play",), window=17, language="no lang"), _pt(batch=512))
     p["calvin_large_finetune"] = Config("calvin_large_finetune", SEER_LARGE, calvin_data, _ft(batch=512))
     # LIBERO-LONG: pretrain on LIBERO-90, fine-tune on LIBERO-10.
     libero_model = replace(SEER, seq_len=7, gripper_width=True)
@@ -265,7 +265,7 @@ def _presets() -> dict[str, Config]:
                        _ft(lr=1e-3, batch=8, warmup=10, total=200, grad_clip=1.0))
     p["tiny_pretrain"] = Config(
         "tiny_pretrain", replace(TINY, seq_len=6, atten_goal=2, atten_goal_state=True, atten_only_obs=True),
-        DataConfig(window=6, goal_offset=2, rgb_pad=2, gripper_pad=1),
+        DataConfig(window=7, goal_offset=2, rgb_pad=2, gripper_pad=1),
         _pt(lr=1e-3, batch=8, warmup=10, total=200, grad_clip=1.0))
     p["small"] = Config("small", SMALL, DataConfig(window=SMALL.seq_len + 3, rgb_pad=4, gripper_pad=2),
                         _ft(lr=1e-3, batch=32, warmup=50, total=1500, grad_clip=1.0))
