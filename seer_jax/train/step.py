@@ -33,12 +33,23 @@ def global_norm(tree) -> jax.Array:
 
 
 MODEL_KEYS = ("frames", "frame_mask", "state", "actions", "action_mask", "text_tokens")
+# Frozen-feature mode: precomputed MAE features (B, K, 2, 1 + P, width) replace the encoder's forward pass;
+# "frames" still supply the foresight targets.
+FEATURE_KEY = "vision_features"
+
+
+def model_keys(batch) -> tuple[str, ...]:
+    return MODEL_KEYS + ((FEATURE_KEY,) if FEATURE_KEY in batch else ())
 
 
 def _forward(model: Seer, params, micro, mask, train: bool, key, foresight: bool):
     images, state = model_inputs(micro, model.cfg)
+    feats = micro.get(FEATURE_KEY)
+    if feats is not None:
+        images = None
     rngs = {"dropout": key} if train else {}
-    return model.apply({"params": params}, images, state, text_tokens=micro["text_tokens"], mask=mask,
+    return model.apply({"params": params}, images, state, vision_features=feats, text_tokens=micro["text_tokens"],
+                       mask=mask,
                        deterministic=not train, foresight=foresight, rngs=rngs)
 
 
@@ -51,7 +62,7 @@ def make_loss_fn(cfg: Config, mesh) -> Callable:
     batch_spec = NamedSharding(mesh, P(parallel.BATCH_AXES))
 
     def loss(trainable, frozen, micro, key, train: bool):
-        micro = {k: jax.lax.with_sharding_constraint(micro[k], batch_spec) for k in MODEL_KEYS}
+        micro = {k: jax.lax.with_sharding_constraint(micro[k], batch_spec) for k in model_keys(micro)}
         dropout_key, mask_key = jax.random.split(key)
         mask = mask_for(mcfg, tcfg.phase, train, mask_key)
         out = _forward(model, {**trainable, **frozen}, micro, mask, train, dropout_key, foresight)
@@ -92,7 +103,7 @@ def make_train_step(cfg: Config, mesh, optimizer: optax.GradientTransformation, 
 
         zeros = jax.tree.map(jnp.zeros_like, state.params)
         (grads, _), terms = jax.lax.scan(micro_step, (zeros, jnp.zeros((), jnp.int32)),
-                                         {k: batch[k] for k in MODEL_KEYS})
+                                         {k: batch[k] for k in model_keys(batch)})
         grad_norm = global_norm(grads)
         updates, opt_state = optimizer.update(grads, state.opt_state, state.params)
         params = optax.apply_updates(state.params, updates)
@@ -112,7 +123,7 @@ def make_eval_step(cfg: Config, mesh, shardings: TrainState):
     def evaluate(state: TrainState, batch: dict):
         key = jax.random.key(0)  # unused: deterministic forward
         terms = jax.lax.map(lambda m: loss(state.params, state.frozen, m, key, False)[1],
-                            {k: batch[k] for k in MODEL_KEYS})
+                            {k: batch[k] for k in model_keys(batch)})
         return {k: v.mean() for k, v in terms.items()}
 
     return jax.jit(evaluate, in_shardings=(shardings, batch_shardings(mesh)), out_shardings=parallel.replicated(mesh))
