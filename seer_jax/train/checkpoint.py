@@ -15,6 +15,8 @@ Entry points: `save_checkpoint` (one-shot, for converters), `load_checkpoint`, `
 
 from __future__ import annotations
 
+import contextlib
+import logging
 import os
 from pathlib import Path
 from typing import Any, Mapping
@@ -83,6 +85,18 @@ def resolve(directory: str | os.PathLike, step: int | None = None) -> tuple[Path
     return path, step
 
 
+@contextlib.contextmanager
+def _quiet_read_only():
+    """Orbax logs a warning for each option a read-only manager turns off; they say nothing to a user."""
+    logger = logging.getLogger("absl")
+    level = logger.level
+    logger.setLevel(logging.ERROR)
+    try:
+        yield
+    finally:
+        logger.setLevel(level)
+
+
 def _options(keep_last: int | None, keep_every: int, async_save: bool, read_only: bool):
     policies = []
     if keep_last is not None:
@@ -129,8 +143,10 @@ class CheckpointManager:
         self.directory = Path(directory).expanduser().absolute()
         if read_only and not self.directory.exists():
             raise CheckpointError(f"checkpoint directory {self.directory} does not exist")
-        self._manager = ocp.CheckpointManager(
-            self.directory, item_handlers=_handlers(), options=_options(keep_last, keep_every, async_save, read_only))
+        with _quiet_read_only() if read_only else contextlib.nullcontext():
+            self._manager = ocp.CheckpointManager(
+                self.directory, item_handlers=_handlers(),
+                options=_options(keep_last, keep_every, async_save, read_only))
 
     # ---- queries ------------------------------------------------------------------------------------------
     def all_steps(self) -> list[int]:

@@ -54,7 +54,7 @@ def test_init_from_rules():
 
 
 def test_finetune_run_starts_from_pretrain_checkpoint(tmp_path):
-    pt = override(get_preset("tiny_pretrain"), ["data.window=7"])
+    pt = get_preset("tiny_pretrain")
     old = _pretrained(pt)
     save_checkpoint(tmp_path / "pt", 10, old, pt)
     ft = override(get_preset("tiny"), ["train.precision=fp32", "train.log_every=1", f"train.init_from={tmp_path}/pt",

@@ -18,6 +18,9 @@ from seer_jax.train.loop import TrainError, train
 from train_helpers import source_factory
 
 
+# no dropout, a long schedule (its LR stays near the peak): the overfit test, shared by the accumulation test
+OVERFIT = ["train.precision=fp32", "train.log_every=1", "train.checkpoint_every=1000", "train.lr=3e-3",
+           "train.warmup_steps=10", "train.total_steps=2000", "model.dropout=0.0", "model.attn_dropout=0.0"]
 FAST = ["train.precision=fp32", "train.log_every=1", "train.checkpoint_every=1", "train.keep_last=10"]
 
 
@@ -48,9 +51,7 @@ def reference_run(tmp_path_factory):
 
 def test_overfits_tiny_dataset(tmp_path):
     # 4 windows, no dropout; the schedule is long so the LR stays near its peak for the 200 steps run
-    cfg = override(get_preset("tiny"), ["train.precision=fp32", "train.log_every=1", "train.checkpoint_every=1000",
-                                        "train.lr=3e-3", "train.warmup_steps=10", "train.total_steps=2000",
-                                        "model.dropout=0.0"])
+    cfg = override(get_preset("tiny"), OVERFIT)
     result = train(cfg, tmp_path, stop_at=200, make_source=source_factory(4), progress=False, tensorboard=False)
     m = _metrics(tmp_path)
     first, last = m[1]["total"], result["train"]["total"]

@@ -1,0 +1,75 @@
+"""Gradient accumulation and the two clipping modes of the train step."""
+
+import jax
+import numpy as np
+import pytest
+
+from seer_jax import parallel
+from seer_jax.config import get_preset, override
+from seer_jax.model.seer import init_params, split_frozen
+from seer_jax.train import optimizer as opt
+from seer_jax.train import state as st
+from seer_jax.train import step as sp
+from seer_jax.train.data import GlobalBatches
+from seer_jax.train.synthetic import SyntheticSource
+from seer_jax.train.text import InstructionTokenizer
+
+from test_loop import OVERFIT
+
+
+def _two_steps(cfg, mesh, params, local):
+    optimizer = opt.make_optimizer(cfg.train)
+    shardings = st.state_shardings(st.abstract_state(cfg, optimizer), mesh)
+    state = st.init_state(cfg, optimizer, shardings, jax.tree.map(np.copy, params))
+    step = sp.make_train_step(cfg, mesh, optimizer, shardings)
+    a = cfg.train.grad_accum
+    batch = parallel.global_batch({k: v.reshape(a, -1, *v.shape[1:]) for k, v in local.items()}, mesh, batch_axis=1)
+    out = []
+    for _ in range(2):  # step 1 runs at LR 0
+        state, metrics = step(state, batch)
+        out.append(jax.device_get(metrics))
+    return jax.device_get(state.params), out
+
+
+@pytest.fixture(scope="module")
+def setup():
+    cfg = override(get_preset("tiny"), OVERFIT)  # no dropout: micro-batches draw no different masks
+    params = jax.device_get(init_params(cfg.model, jax.random.key(0)))
+    gb = GlobalBatches(SyntheticSource(cfg, 8, num_samples=8), cfg, parallel.make_mesh(8, 1), InstructionTokenizer())
+    return cfg, params, gb.local()
+
+
+def test_accumulation_averages_micro_batches(setup):
+    """Checked where fp32 rounding cannot blur it: against the same micro-batch shapes computed apart."""
+    cfg, params, local = setup
+    mesh = parallel.make_mesh(4, 1, devices=jax.devices()[:4])  # micro-batches of 4 on 4 devices
+    cfg2 = override(cfg, ["train.grad_accum=2"])
+    a = {k: v[:4] for k, v in local.items()}
+    b = {k: v[4:] for k, v in local.items()}
+    # the accumulated step reports the mean loss and the norm of the mean gradient of its micro-batches
+    _, m = _two_steps(cfg2, mesh, params, local)
+    trainable, frozen = split_frozen(params)
+    loss = sp.make_loss_fn(cfg2, mesh)
+    grad = jax.jit(jax.value_and_grad(lambda p, x: loss(p, frozen, x, jax.random.key(0), True)[0]))
+    (la, ga), (lb, gb) = grad(trainable, a), grad(trainable, b)
+    np.testing.assert_allclose(m[0]["total"], (la + lb) / 2, rtol=1e-6)
+    np.testing.assert_allclose(m[0]["grad_norm"], sp.global_norm(jax.tree.map(lambda x, y: (x + y) / 2, ga, gb)),
+                               rtol=1e-6)
+    # two identical micro-batches update exactly as that micro-batch alone (g/2 + g/2 = g)
+    twice, m2 = _two_steps(cfg2, mesh, params, {k: np.concatenate([v, v]) for k, v in a.items()})
+    once, m1 = _two_steps(cfg, mesh, params, a)
+    np.testing.assert_allclose([x["total"] for x in m2], [x["total"] for x in m1], rtol=1e-6)
+    jax.tree.map(lambda x, y: np.testing.assert_allclose(x, y, rtol=1e-6, atol=1e-8), twice, once)
+
+
+@pytest.mark.slow
+def test_clip_per_microbatch_clips_the_running_sum(setup):
+    cfg, params, local = setup
+    base = override(cfg, ["train.grad_accum=2", "train.grad_clip=1e-3"])
+    mesh4 = parallel.make_mesh(4, 1, devices=jax.devices()[:4])
+    once, m_once = _two_steps(base, mesh4, params, local)
+    each, m_each = _two_steps(override(base, ["train.clip_per_microbatch=true"]), mesh4, params, local)
+    assert m_once[1]["grad_norm"] > 1e-2  # reported before the (effective-batch) clip
+    assert m_each[1]["grad_norm"] <= 1e-3 * (1 + 1e-5)  # the accumulated gradient left the loop clipped
+    diff = max(jax.tree.leaves(jax.tree.map(lambda a, b: float(np.abs(a - b).max()), once, each)))
+    assert diff > 0  # Adam sees differently scaled gradients at step 2 (different moments)
