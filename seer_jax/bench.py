@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import statistics
 import subprocess
@@ -43,8 +44,8 @@ def environment() -> dict:
                                 cwd=Path(__file__).resolve().parent).stdout.strip()
         dirty = bool(subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True,
                                     text=True, cwd=Path(__file__).resolve().parent).stdout.strip())
-    except (OSError, subprocess.CalledProcessError):
-        commit, dirty = "unknown", False
+    except (OSError, subprocess.CalledProcessError):  # a copy without .git (the GPU machine): say so
+        commit, dirty = os.environ.get("SEER_JAX_COMMIT", "unknown"), False
     return {
         "device": getattr(dev, "device_kind", dev.platform), "platform": dev.platform,
         "num_devices": jax.device_count(), "num_processes": jax.process_count(),

@@ -1,0 +1,200 @@
+"""`seer-jax demo`: the whole system on a CPU, end to end, with honest numbers.
+
+1. build a small MJX playtable data set (expert demonstrations on variants A-C, rendered, written as RLDS)
+2. train the `small` Seer preset on it through the data pipelines and the sharded train loop
+3. evaluate it batched with the chained CALVIN protocol on the unseen variant D, next to the scripted
+   experts (the ceiling) and a no-op policy (the floor) on the same chains
+4. write `report.md` with loss curves, foresight predictions beside the true future frames, per-task
+   success and a rollout GIF
+Defaults fit a 2-core CPU in about 15 minutes; every stage takes its size from the flags.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from seer_jax.config import get_preset, override, to_dict
+
+
+def _stage(name: str, timings: dict):
+    class _T:
+        def __enter__(self):
+            print(f"\n== {name}", flush=True)
+            self.t0 = time.time()
+
+        def __exit__(self, *exc):
+            timings[name] = round(time.time() - self.t0, 1)
+            print(f"== {name}: {timings[name]} s", flush=True)
+
+    return _T()
+
+
+def demo_config(data_dir: str, steps: int, batch_size: int, overrides: list[str]):
+    cfg = get_preset("small")
+    cfg = replace(cfg, name="demo",
+                  data=replace(cfg.data, datasets=(data_dir,), shuffle_buffer=2000),
+                  train=replace(cfg.train, total_steps=steps, warmup_steps=max(1, steps // 20), batch_size=batch_size,
+                                checkpoint_every=steps, eval_every=max(1, steps // 4), log_every=10),
+                  eval=replace(cfg.eval, variant="D"))
+    return override(cfg, overrides)
+
+
+def plot_losses(metrics_file: Path, out: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = [json.loads(line) for line in metrics_file.read_text().splitlines() if line.strip()]
+    fig, axes = plt.subplots(1, 3, figsize=(12, 3.2))
+    for ax, key in zip(axes, ("total", "arm", "image")):
+        for split, style in (("train", "-"), ("val", "o--")):
+            pts = [(r["step"], r[key]) for r in rows if r.get("split") == split and key in r]
+            if pts:
+                ax.plot(*zip(*pts), style, label=split)
+        ax.set_title(key)
+        ax.set_xlabel("step")
+        ax.set_yscale("log")
+        ax.legend()
+    fig.tight_layout()
+    fig.savefig(out, dpi=100)
+    plt.close(fig)
+    return out
+
+
+def foresight_figure(ckpt_dir: Path, cfg, out: Path) -> Path:
+    """Predicted vs true future frames on validation windows (the model's foresight)."""
+    import jax
+    from PIL import Image
+
+    from data_pipelines.loader import make_iterator
+    from seer_jax.losses import model_inputs
+    from seer_jax.model.seer import Seer
+    from seer_jax.model.tokenizer import load_tokenizer
+    from seer_jax.train.checkpoint import load_checkpoint
+    from seer_jax.train.panels import foresight_panel
+
+    loaded = load_checkpoint(ckpt_dir)
+    it = make_iterator(cfg, split="train[90%:]", batch_size=4, process_index=0, process_count=1, seed=1,
+                       augment=False)
+    try:
+        batch = next(it)
+    finally:
+        it.close()
+    m = cfg.model
+    images, state = model_inputs(batch, m)
+    tokens = load_tokenizer()(list(batch["instruction"]))
+    out_ = jax.jit(Seer(m).apply)({"params": loaded["params"]}, images, state, text_tokens=tokens)
+    rows = [foresight_panel(np.asarray(out_["foresight"]), batch["frames"], cfg, sample=i, t=0) for i in range(2)]
+    Image.fromarray(np.concatenate(rows, axis=0)).save(out)
+    return out
+
+
+def write_report(out: Path, summary: dict) -> Path:
+    ev = summary["eval"]
+    lines = [
+        "# seer-jax demo report", "",
+        f"Machine: {summary['device']} ({summary['num_devices']} device(s)); jax {summary['jax']}; "
+        f"commit {summary['commit']}. Wall time per stage (s): {summary['timings']}.", "",
+        "## Data", "",
+        f"Expert demonstrations on variants {', '.join(summary['data']['variants'])}, "
+        f"{summary['data']['image_size']} px: {json.dumps(summary['data'].get('demos', {}))}.", "",
+        "## Training", "",
+        f"Preset `small` ({summary['params']['trainable']:,} trainable parameters), {summary['train']['step']} steps "
+        f"at batch {summary['config']['train']['batch_size']}. Final train loss terms: "
+        f"{json.dumps({k: round(v, 4) for k, v in (summary['train']['train'] or {}).items() if isinstance(v, float)})}; "
+        f"validation: {json.dumps({k: round(v, 4) for k, v in (summary['train']['val'] or {}).items() if isinstance(v, float)})}.",
+        "", "![losses](losses.png)", "",
+        "Foresight: each row is one validation window: input frame, true future frame, predicted future frame "
+        "(both views).", "", "![foresight](foresight.png)", "",
+        f"## Chained evaluation on variant D ({ev['seer']['num_chains']} chains, CALVIN protocol)", "",
+        "| policy | Avg. Len (95 % CI) | 1 | 2 | 3 | 4 | 5 |", "|---|---|---|---|---|---|---|",
+    ]
+    for name in ("expert", "seer", "noop"):
+        m = ev[name]
+        lo, hi = m["avg_len_ci95"]
+        s = m["success_at_length"]
+        lines.append(f"| {name} | {m['avg_len']:.2f} ({lo:.2f}-{hi:.2f}) | " + " | ".join(f"{x:.2f}" for x in s.values()) + " |")
+    lines += ["", "Per-task success of the trained model (first-subtask attempts included):", "",
+              "![per-task](eval_seer/chains.png)", ""]
+    if ev["seer"].get("gifs"):
+        lines += ["A rollout of the trained model:", "", f"![rollout]({Path(ev['seer']['gifs'][0]).relative_to(out)})", ""]
+    lines += ["A CPU-sized model trained for minutes on a few hundred demonstrations is far from the experts; the "
+              "ceiling and floor above are the honest frame. The GPU runs in `experiments/results/playtable.md` "
+              "train longer and larger.", ""]
+    path = out / "report.md"
+    path.write_text("\n".join(lines))
+    return path
+
+
+def run(args: argparse.Namespace) -> int:
+    import jax
+
+    from seer_jax.bench import environment
+    from seer_jax.envs.build_data import build_dataset
+    from seer_jax.envs.env import get_env
+    from seer_jax.evaluate.chains import evaluate_chains
+    from seer_jax.evaluate.policies import make_policy
+    from seer_jax.info import parameter_report
+    from seer_jax.policy import Policy
+    from seer_jax.train.loop import train
+
+    out = Path(args.out).absolute()
+    if out.exists() and any(out.iterdir()) and not args.overwrite:
+        raise SystemExit(f"seer-jax demo: {out} is not empty; pass --overwrite or choose another --out")
+    out.mkdir(parents=True, exist_ok=True)
+    timings: dict = {}
+    with _stage("1/4 build the playtable data set", timings):
+        data = build_dataset(out / "data", variants=tuple(args.variants.split(",")),
+                             episodes_per_task=args.episodes_per_task, image_size=args.image_size, seed=args.seed,
+                             num_envs=args.num_envs, overwrite=True)
+    cfg = demo_config(data["demos_dir"], args.steps, args.batch_size, list(args.override))
+    cfg = replace(cfg, model=replace(cfg.model, image_size=args.image_size))
+    with _stage("2/4 train Seer (preset small)", timings):
+        result = train(cfg, out / "run", train_split="train[:90%]", val_split="train[90%:]", tensorboard=False)
+    ckpt = out / "run" / "checkpoints"
+    plot_losses(out / "run" / "metrics.jsonl", out / "losses.png")
+    foresight_figure(ckpt, cfg, out / "foresight.png")
+    env = get_env("D")
+    ev = {}
+    with _stage("3/4 evaluate on variant D", timings):
+        n = min(args.num_envs, args.chains)
+        policy = Policy.from_checkpoint(ckpt, num_worlds=n)
+        common = dict(variant="D", num_chains=args.chains, num_envs=n, max_steps=args.max_steps, seed=args.seed,
+                      image_size=args.image_size, env=env)
+        ev["seer"] = evaluate_chains(policy, out_dir=out / "eval_seer", num_gifs=1, **common)
+        ev["expert"] = evaluate_chains(make_policy("expert", env, seed=args.seed), out_dir=out / "eval_expert",
+                                       **common)
+        ev["noop"] = evaluate_chains(make_policy("noop", env), out_dir=out / "eval_noop", **common)
+    with _stage("4/4 write the report", timings):
+        summary = {**environment(), "timings": timings, "data": data, "config": to_dict(cfg),
+                   "params": parameter_report(cfg.model), "train": result, "eval": ev}
+        (out / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
+        report = write_report(out, summary)
+    print(f"\nAvg. Len on variant D: seer {ev['seer']['avg_len']:.2f}, expert {ev['expert']['avg_len']:.2f}, "
+          f"noop {ev['noop']['avg_len']:.2f}   report: {report}   ({jax.devices()[0].platform})")
+    return 0
+
+
+def register(subparsers, name: str, help_text: str) -> None:
+    p = subparsers.add_parser(name, help=help_text, description=__doc__,
+                              formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--out", default="demo_out", help="output directory (default ./demo_out)")
+    p.add_argument("--overwrite", action="store_true", help="write into a non-empty --out")
+    p.add_argument("--variants", default="A,B,C", help="training scene variants")
+    p.add_argument("--episodes-per-task", type=int, default=6)
+    p.add_argument("--image-size", type=int, default=64)
+    p.add_argument("--num-envs", type=int, default=16, help="worlds simulated together (data and eval)")
+    p.add_argument("--steps", type=int, default=400, help="training steps")
+    p.add_argument("--batch-size", type=int, default=16)
+    p.add_argument("--chains", type=int, default=16, help="evaluation chains on variant D")
+    p.add_argument("--max-steps", type=int, default=180, help="control steps per subtask (CALVIN: 360)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("override", nargs="*", help="config overrides section.field=value")
+    p.set_defaults(func=run)
