@@ -39,6 +39,10 @@ class RunLogger:
 
             self._bar = tqdm(total=total_steps, initial=start_step, unit="step", dynamic_ncols=True, smoothing=0.1)
 
+    def restart_clock(self, step: int) -> None:
+        """Measure samples/s from here (called once the first, compiling, step has finished)."""
+        self._last = (step, time.perf_counter())
+
     def message(self, text: str) -> None:
         if not self.main:
             return

@@ -220,6 +220,9 @@ def train(cfg: Config, out_dir: str | Path, *, resume: bool = False, stop_at: in
         for step in range(start, stop):
             state, metrics = train_step(state, next(batches))
             done = step + 1
+            if step == start:  # the first step compiled: throughput is measured from its end
+                jax.block_until_ready(metrics)
+                logger.restart_clock(done)
             if done % t.log_every == 0 or done == stop:
                 result["train"] = logger.train(done, metrics)
                 if not math.isfinite(result["train"]["total"]):
@@ -254,7 +257,7 @@ def validate(state, val: GlobalBatches, val_start, eval_step, predict, num_batch
             sums[k] = sums.get(k, 0.0) + float(v)
     record = logger.scalars(step, "val", {k: v / num_batches for k, v in sums.items()})
     if cfg.train.loss_image:
-        foresight, frames = jax.device_get(predict(state, {k: v[0] for k, v in first.items()}))
+        foresight, frames = jax.device_get(predict(state, first))
         logger.image(step, "foresight/input_target_predicted", foresight_panel(foresight[None], frames[None], cfg))
     return record
 

@@ -130,14 +130,14 @@ def make_eval_step(cfg: Config, mesh, shardings: TrainState):
 
 
 def make_predict(cfg: Config, mesh, shardings: TrainState):
-    """jit(predict)(state, micro) -> (foresight, frames) of the first sample of a (micro, ...) batch,
+    """jit(predict)(state, batch) -> (foresight, frames) of the first sample of an (accum, micro, ...) batch,
     deterministic, replicated so that every process can read them."""
     model = Seer(training_model_config(cfg))
     mask = mask_for(model.cfg, cfg.train.phase, False)
 
-    def predict(state: TrainState, micro: dict):
+    def predict(state: TrainState, batch: dict):
+        micro = {k: batch[k][0] for k in model_keys(batch)}
         out = _forward(model, state.full_params(), micro, mask, False, None, True)
         return out["foresight"][0], micro["frames"][0]
 
-    return jax.jit(predict, in_shardings=(shardings, parallel.batch_sharding(mesh)),
-                   out_shardings=parallel.replicated(mesh))
+    return jax.jit(predict, in_shardings=(shardings, batch_shardings(mesh)), out_shardings=parallel.replicated(mesh))
