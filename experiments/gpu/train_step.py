@@ -2,6 +2,7 @@
 
     python experiments/gpu/train_step.py OUT.json [--preset seer] [--batches 16 64] [--precisions bf16]
                                                   [--steps 20] [--warmup 3] [--attention xla|cudnn]
+                                                  [--set section.field=value ...]
 
 Each (batch, precision) runs in its own subprocess, so its peak memory is its own and an out-of-memory
 run is recorded as such without losing the others. A run builds random parameters for the preset
@@ -52,7 +53,8 @@ def versions() -> dict:
             "flax": flax.__version__, "optax": optax.__version__, "numpy": numpy.__version__}
 
 
-def one_run(preset: str, batch: int, precision: str, steps: int, warmup: int, attention: str) -> dict:
+def one_run(preset: str, batch: int, precision: str, steps: int, warmup: int, attention: str,
+            overrides: list[str]) -> dict:
     """Measure in this process; returns the record."""
     import jax
     import numpy as np
@@ -68,7 +70,7 @@ def one_run(preset: str, batch: int, precision: str, steps: int, warmup: int, at
     cfg = override(get_preset(preset), [f"train.batch_size={batch}", "train.grad_accum=1",
                                         f"train.precision={precision}", f"model.attention_impl={attention}",
                                         "train.warmup_steps=10", "train.total_steps=1000",
-                                        "train.mesh_data=1", "train.mesh_fsdp=1"])
+                                        "train.mesh_data=1", "train.mesh_fsdp=1", *overrides])
     device = jax.devices()[0]
     mesh = parallel.make_mesh(1, 1, devices=[device])
     optimizer = make_optimizer(cfg.train)
@@ -134,12 +136,15 @@ def main(argv=None) -> int:
     p.add_argument("--steps", type=int, default=20)
     p.add_argument("--warmup", type=int, default=3)
     p.add_argument("--attention", default="xla", choices=["xla", "cudnn"])
+    p.add_argument("--set", action="append", default=[], metavar="section.field=value",
+                   help="extra config override, repeatable (e.g. --set model.attn_dropout=0.0)")
     p.add_argument("--timeout", type=int, default=270, help="seconds per run before it is recorded as timed out")
     p.add_argument("--one", action="store_true", help=argparse.SUPPRESS)  # internal: a single run, JSON to stdout
     args = p.parse_args(argv)
 
     if args.one:
-        record = one_run(args.preset, args.batches[0], args.precisions[0], args.steps, args.warmup, args.attention)
+        record = one_run(args.preset, args.batches[0], args.precisions[0], args.steps, args.warmup, args.attention,
+                         args.set)
         with open(args.out_json, "w") as f:
             json.dump(record, f)
         return 0
@@ -152,7 +157,8 @@ def main(argv=None) -> int:
             part = f"{args.out_json}.part-{batch}-{precision}"
             cmd = [sys.executable, os.path.abspath(__file__), part, "--one", "--preset", args.preset,
                    "--batches", str(batch), "--precisions", precision, "--steps", str(args.steps),
-                   "--warmup", str(args.warmup), "--attention", args.attention]
+                   "--warmup", str(args.warmup), "--attention", args.attention,
+                   *[a for o in args.set for a in ("--set", o)]]
             t0 = time.perf_counter()
             try:
                 proc = subprocess.run(cmd, capture_output=True, text=True, timeout=args.timeout)
