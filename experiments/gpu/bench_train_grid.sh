@@ -6,14 +6,16 @@ set_name=${1:-seer}
 run() { # name preset batch [args...]
   local name=$1; shift
   timeout 300 python -m seer_jax.cli bench train --preset "$@" --out "$OUT/$name.json" 2>"$OUT/$name.err" \
-    || { echo "$name failed"; tail -5 "$OUT/$name.err"; }
+    || { echo "$name failed"; tail -5 "$OUT/$name.err"
+         python -c "import json,sys; json.dump({'name': sys.argv[1], 'failed': True, 'error': open(sys.argv[2]).read()[-2000:]}, open(sys.argv[3], 'w'))" "$name" "$OUT/$name.err" "$OUT/$name.json"; }
 }
 case $set_name in
   seer)
     run seer_b16_ref seer --batch-size 16
     run seer_b64_ref seer --batch-size 64
     run seer_b64_noattndrop seer --batch-size 64 model.attn_dropout=0
-    run seer_b64_cudnn seer --batch-size 64 --attention cudnn model.attn_dropout=0 ;;
+    run seer_b64_cudnn seer --batch-size 64 --attention cudnn model.attn_dropout=0
+    run seer_b64_frozen seer --batch-size 64 --attention cudnn --frozen-features model.attn_dropout=0 ;;
   large)
     run large_b16_cudnn seer_large --batch-size 16 --attention cudnn model.attn_dropout=0
     run large_b64_cudnn seer_large --batch-size 64 --attention cudnn model.attn_dropout=0 ;;
