@@ -11,9 +11,9 @@ import json
 
 import numpy as np
 from PIL import Image, ImageDraw
-from tqdm import tqdm
 
 from data_pipelines.source_tfds import TfdsSource
+from data_pipelines.stats import usable_trajectories
 from data_pipelines.windows import frame_indices, window_instructions
 
 GREEN, ORANGE, RED = (40, 180, 60), (240, 150, 20), (220, 30, 30)
@@ -25,15 +25,7 @@ def summarize(source: TfdsSource, max_episodes: int | None, progress: bool = Tru
     positions = source.positions if max_episodes is None else source.positions[:max_episodes]
     acc = {"action": [], "state": []}
     lengths, filtered, bad, instructions, kept = [], {}, [], set(), []
-    for item in tqdm(source.read(positions), total=len(positions), desc=f"inspect {source.name}", unit="ep",
-                     disable=not progress):
-        if item.trajectory is None:
-            if item.bad:
-                bad.append(item.reason)
-            else:
-                filtered[item.reason] = filtered.get(item.reason, 0) + 1
-            continue
-        t = item.trajectory
+    for t in usable_trajectories(source, positions, f"inspect {source.name}", progress, filtered, bad):
         lengths.append(len(t))
         acc["action"].append(t.action)
         acc["state"].append(t.state)

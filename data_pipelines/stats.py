@@ -56,21 +56,25 @@ class _Moments:
                 {"mean": mean, "std": std, "min": self.min, "max": self.max, "q01": q01, "q99": q99}.items()}
 
 
+def usable_trajectories(source, positions, desc: str, progress: bool, filtered: dict, bad: list):
+    """Yield the trajectories `source.read(positions)` gives; count filtered episodes per reason into
+    `filtered` and collect the reasons of bad ones (read with skip_bad) into `bad`."""
+    for item in tqdm(source.read(positions), total=len(positions), desc=desc, unit="ep", disable=not progress):
+        if item.trajectory is not None:
+            yield item.trajectory
+        elif item.bad:
+            bad.append(item.reason)
+        else:
+            filtered[item.reason] = filtered.get(item.reason, 0) + 1
+
+
 def compute(source, max_samples: int = 2_000_000, seed: int = 0, progress: bool = True) -> dict:
     """Statistics of every episode of `source` (a TfdsSource built with images=False, or a MemorySource)."""
     rng = np.random.default_rng(seed)
     acc: dict[str, _Moments] = {}
     lengths, filtered, bad = [], {}, []
     positions = np.sort(source.positions)
-    items = source.read(positions)
-    for item in tqdm(items, total=len(positions), desc=f"stats {source.name}", unit="ep", disable=not progress):
-        if item.trajectory is None:
-            if item.bad:
-                bad.append(item.reason)
-            else:
-                filtered[item.reason] = filtered.get(item.reason, 0) + 1
-            continue
-        t = item.trajectory
+    for t in usable_trajectories(source, positions, f"stats {source.name}", progress, filtered, bad):
         lengths.append(len(t))
         for key in ("action", "state", "fingers"):
             value = getattr(t, key)
