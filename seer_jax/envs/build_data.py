@@ -23,8 +23,8 @@ import numpy as np
 from tqdm import tqdm
 
 from seer_jax.envs import symbolic
-from seer_jax.envs.env import ROBOT_OBS_DIM, SCENE_OBS_DIM, PlayTableEnv
-from seer_jax.envs.experts import ExpertConfig, ScriptedExpert
+from seer_jax.envs.env import ROBOT_OBS_DIM, SCENE_OBS_DIM, get_env
+from seer_jax.envs.experts import ExpertConfig, get_expert
 from seer_jax.envs.render import make_renderer
 from seer_jax.envs.rollout import Recording, observe_symbolic, random_valid_task, run_subtasks
 from seer_jax.envs.scene import VARIANTS
@@ -93,8 +93,8 @@ def _episode(arr: dict, frames: list, language: str, terminal: bool, meta: dict)
 class _Builder:
     def __init__(self, variant: str, image_size: int, num_envs: int, render_backend: str, expert: ExpertConfig):
         self.variant = variant
-        self.env = PlayTableEnv(variant)
-        self.expert = ScriptedExpert(self.env, expert)
+        self.env = get_env(variant)
+        self.expert = get_expert(self.env, expert)
         self.n = num_envs
         self.renderer = make_renderer(self.env, image_size, num_envs, render_backend)
 

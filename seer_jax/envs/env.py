@@ -15,6 +15,8 @@ xyz + Euler xyz of the red, blue and pink blocks. Images come from `seer_jax.env
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import mujoco
@@ -75,6 +77,34 @@ def _yaw_quat(yaw: jax.Array) -> jax.Array:
     return jnp.stack([jnp.cos(yaw / 2), jnp.zeros_like(yaw), jnp.zeros_like(yaw), jnp.sin(yaw / 2)])
 
 
+# On the CPU, XLA wedges (every thread asleep, the result never ready) when one vmapped MJX step covers
+# more than about 20 worlds (seen with jax 0.10.2 on 2 cores at 32 worlds, fine at 20). Stepping the
+# worlds in chunks (`lax.map` over vmapped chunks) avoids it at no cost; other backends vmap all at once.
+CPU_CHUNK = 16
+
+
+def _batched(fn):
+    """vmap `fn` over worlds; on the CPU in chunks of CPU_CHUNK worlds."""
+    if jax.default_backend() != "cpu":
+        return jax.vmap(fn)
+
+    def run(*args):
+        n = jax.tree_util.tree_leaves(args)[0].shape[0]
+        if n <= CPU_CHUNK:
+            return jax.vmap(fn)(*args)
+        chunks = -(-n // CPU_CHUNK)
+        pad = chunks * CPU_CHUNK - n
+
+        def split(x):
+            x = jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)]) if pad else x
+            return x.reshape((chunks, CPU_CHUNK) + x.shape[1:])
+
+        out = jax.lax.map(lambda a: jax.vmap(fn)(*a), jax.tree_util.tree_map(split, args))
+        return jax.tree_util.tree_map(lambda x: x.reshape((chunks * CPU_CHUNK,) + x.shape[2:])[:n], out)
+
+    return run
+
+
 class PlayTableEnv:
     """N worlds of one variant. Methods are pure; `reset`/`step`/`observe` are jit-compiled and batched."""
 
@@ -93,7 +123,7 @@ class PlayTableEnv:
         self._bq = np.array(L.block_qpos)
         self._bb = np.array(L.block_body)
         self.reset = jax.jit(jax.vmap(self._reset_one))
-        self.step = jax.jit(jax.vmap(self._step_one))
+        self.step = jax.jit(_batched(self._step_one))
         self.scene_state = jax.jit(jax.vmap(self._scene_one))
         self.observe = jax.jit(jax.vmap(self._observe_one))
         self.success_all = jax.jit(jax.vmap(self._success_all))
@@ -223,3 +253,9 @@ class PlayTableEnv:
         d.mocap_pos[:] = np.asarray(state.data.mocap_pos[i])
         mujoco.mj_kinematics(self.model, d)
         return d
+
+
+@functools.lru_cache(maxsize=None)
+def get_env(variant: str) -> PlayTableEnv:
+    """The process-wide environment of a variant: its jit-compiled functions are built once and reused."""
+    return PlayTableEnv(variant)

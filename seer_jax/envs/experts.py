@@ -9,6 +9,7 @@ has dwelt there (or after `PHASE_TIMEOUT` steps, for pushes against something th
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import jax
@@ -334,6 +335,12 @@ class ScriptedExpert:
         st = st.replace(phase=phase, t_phase=jnp.where(done_phase, 0, st.t_phase + 1),
                         t_reached=jnp.where(done_phase, 0, t_reached))
         return st, a
+
+
+@functools.lru_cache(maxsize=None)
+def get_expert(env: E.PlayTableEnv, config: ExpertConfig = ExpertConfig()) -> ScriptedExpert:
+    """The process-wide expert of an environment and configuration (compiled once)."""
+    return ScriptedExpert(env, config)
 
 
 def task_ids(names) -> np.ndarray:

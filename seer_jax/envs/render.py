@@ -39,6 +39,19 @@ def warp_available() -> bool:
     return importlib.util.find_spec("warp") is not None
 
 
+# One GL renderer per (model, size) for the life of the process. Freeing a mujoco.Renderer frees its
+# MjrContext in whatever GL context is current, which breaks another live renderer (seen with OSMesa:
+# the second renderer of a process then returns garbage); kept renderers are never freed.
+_GL_RENDERERS: dict[tuple[int, int], tuple[mujoco.MjModel, mujoco.Renderer]] = {}
+
+
+def _gl_renderer(m: mujoco.MjModel, size: int) -> mujoco.Renderer:
+    key = (id(m), size)
+    if key not in _GL_RENDERERS:
+        _GL_RENDERERS[key] = (m, mujoco.Renderer(m, size, size))
+    return _GL_RENDERERS[key][1]
+
+
 class MujocoRenderer:
     """OpenGL rendering through `mujoco.Renderer`, world by world."""
 
@@ -53,7 +66,7 @@ class MujocoRenderer:
         if self.size > min(m.vis.global_.offwidth, m.vis.global_.offheight):
             raise ValueError(f"image size {size} exceeds the offscreen buffer "
                              f"{m.vis.global_.offwidth}x{m.vis.global_.offheight}")
-        self._r = mujoco.Renderer(m, self.size, self.size)
+        self._r = _gl_renderer(m, self.size)
         self._d = mujoco.MjData(m)
         self._cams = [env.layout.static_cam, env.layout.gripper_cam]
 
@@ -75,9 +88,6 @@ class MujocoRenderer:
                 self._r.update_scene(d, camera=cam)
                 out[c, i] = self._r.render()
         return out[0], out[1]
-
-    def close(self):
-        self._r.close()
 
 
 class WarpRenderer:

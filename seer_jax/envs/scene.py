@@ -13,9 +13,11 @@ Layout (metres; the robot stands at -y and looks toward +y, so "left" is -x):
                 by position actuators, and two finger bodies on slide joints: a shallow tree (depth 2),
                 which MJX steps fast on CPU and GPU (a 7-link arm would be ~500x slower on CPU)
 
-Only the fingers and the objects collide. Contact pairs are declared by contype/conaffinity bits:
-bit 1 = "touches blocks" (desk, drawer, shelf, other blocks, fingers), bit 2 = "touches fingers"
-(desk, handles, button cap, switch knob, drawer front, shelf edges). Lights are emissive spheres on
+Only the fingers and the objects collide, by contype/conaffinity bits: blocks have contype 1 and
+fingers contype 2; a geom's conaffinity says what touches it: 1 = blocks (drawer box, shelf, cabinet
+walls, door), 2 = fingers (handles, button cap, switch knob), 3 = both (desk, drawer front, blocks).
+Every candidate pair is collided (no sphere broadphase: big static boxes would crowd out the small
+finger-block pairs) and the `max_contact_points` deepest contacts enter the solver. Lights are emissive spheres on
 mocap bodies moved into view when on, so every renderer shows them from `Data` alone.
 """
 
@@ -132,7 +134,7 @@ def build_mjcf(v: Variant) -> str:
     g.append(_box("cab_right", (cx + CAB_HALF_W + 0.01, cy, TOP_Z / 2 + 0.008), (0.01, CAB_DEPTH / 2, TOP_Z / 2 + 0.008), cab, 0, 1))
     g.append(_box("cab_back", (cx, by + 0.01, TOP_Z / 2 + 0.008), (CAB_HALF_W + 0.02, 0.01, TOP_Z / 2 + 0.008), cab))
     g.append(_box("cab_top", (cx, cy, TOP_Z + 0.008), (CAB_HALF_W + 0.02, CAB_DEPTH / 2 + 0.01, 0.008), cab, 0, 3))
-    g.append(_box("shelf", (cx, cy, SHELF_Z - 0.008), (CAB_HALF_W, CAB_DEPTH / 2, 0.008), np.array(cab) * 0.9, 0, 3))
+    g.append(_box("shelf", (cx, cy, SHELF_Z - 0.008), (CAB_HALF_W, CAB_DEPTH / 2, 0.008), np.array(cab) * 0.9, 0, 1))
     # Lower front panels beside the drawer opening (visual) and the drawer cavity's ceiling.
     lw = (dx - DRAWER_HALF_W - 0.005) - (cx - CAB_HALF_W)
     rw = (cx + CAB_HALF_W) - (dx + DRAWER_HALF_W + 0.005)
@@ -177,7 +179,7 @@ def build_mjcf(v: Variant) -> str:
     door = f"""
     <body name="slider" pos="{_f(cx - CAB_HALF_W + DOOR_HALF_W, fy - 0.006, SHELF_Z + door_h)}">
       <joint name="slider" type="slide" axis="1 0 0" range="{_f(*SLIDER_RANGE)}" damping="6" armature="0.5"/>
-      {_box("door", (0, 0, 0), (DOOR_HALF_W, 0.004, door_h - 0.004), np.array(cab) * 0.85, 0, 1)}
+      {_box("door", (0, 0, 0), (DOOR_HALF_W, 0.004, door_h - 0.004), 0.55 * np.array(cab) + 0.45 * np.array(hnd), 0, 1)}
       {_box("door_handle", (0, -0.035, -door_h + 0.07), (0.006, 0.006, 0.045), hnd, 0, 2)}
       {_box("door_post_b", (0, -0.02, -door_h + 0.03), (0.005, 0.016, 0.005), hnd)}
       {_box("door_post_t", (0, -0.02, -door_h + 0.11), (0.005, 0.016, 0.005), hnd)}
@@ -185,7 +187,7 @@ def build_mjcf(v: Variant) -> str:
     button = f"""
     <body name="button" pos="{_f(bx, byy, 0.024)}">
       <joint name="button" type="slide" axis="0 0 1" range="{_f(*BUTTON_RANGE)}" stiffness="150" damping="2" armature="0.05"/>
-      <geom name="button_cap" type="box" size="0.024 0.024 0.012" rgba="0.85 0.1 0.1 1" contype="0" conaffinity="2"/>
+      <geom name="button_cap" type="box" size="0.024 0.024 0.012" rgba="0.93 0.93 0.9 1" contype="0" conaffinity="2"/>
     </body>"""
     switch = f"""
     <body name="switch" pos="{_f(sx, sy, 0.032)}">
@@ -200,7 +202,7 @@ def build_mjcf(v: Variant) -> str:
     <body name="{name}_block" pos="0 0 {half[2]:.4f}">
       <freejoint name="{name}_block"/>
       <geom name="{name}_block" type="box" size="{_f(*half)}" mass="{BLOCK_MASS[name]}" rgba="{_f(*BLOCK_RGBA[name])}"
-            contype="1" conaffinity="1" friction="1.0 0.005 0.0001" condim="3"/>
+            contype="1" conaffinity="3" friction="1.0 0.005 0.0001" condim="3"/>
     </body>""")
     glow = f"""
     <body name="lightbulb_glow" mocap="true" pos="{_f(*HIDDEN)}">
@@ -210,7 +212,7 @@ def build_mjcf(v: Variant) -> str:
       <geom name="led_glow" type="sphere" size="0.015" material="glow_green" contype="0" conaffinity="0"/>
     </body>"""
     # Gripper: TCP at the body origin; fingers hang below the palm and close along the local x axis.
-    fp = dict(contype="3", conaffinity="0", friction="1.2 0.01 0.0001", condim="3")
+    fp = dict(contype="2", conaffinity="0", friction="1.2 0.01 0.0001", condim="3")
     fa = " ".join(f'{k}="{val}"' for k, val in fp.items())
     gripper = f"""
     <body name="gripper" pos="0 0 0" gravcomp="1">
@@ -222,7 +224,7 @@ def build_mjcf(v: Variant) -> str:
       <joint name="groll" type="hinge" axis="1 0 0" range="-0.8 0.8" damping="1.5" armature="0.01"/>
       <geom name="palm" type="box" pos="0 0 0.055" size="0.05 0.02 0.01" mass="0.3" rgba="0.2 0.2 0.22 1" contype="0" conaffinity="0"/>
       <geom name="wrist" type="cylinder" pos="0 0 0.1" size="0.025 0.035" mass="0.1" rgba="0.85 0.85 0.88 1" contype="0" conaffinity="0"/>
-      <camera name="gripper_cam" pos="0 -0.055 0.11" xyaxes="1 0 0 0 0.919 0.394" fovy="75"/>
+      <camera name="gripper_cam" pos="0 -0.03 0.042" xyaxes="1 0 0 0 0.94 0.34" fovy="80"/>
       <site name="tcp" pos="0 0 0" size="0.004" rgba="1 1 0 0"/>
       <body name="finger_left" pos="0 0 0" gravcomp="1">
         <joint name="finger_left" type="slide" axis="-1 0 0" range="{_f(*FINGER_RANGE)}" damping="4" armature="0.05"/>
@@ -242,7 +244,6 @@ def build_mjcf(v: Variant) -> str:
   <size memory="4M"/>
   <custom>
     <numeric name="max_contact_points" data="28"/>
-    <numeric name="max_geom_pairs" data="16"/>
   </custom>
   <visual>
     <headlight ambient="0.45 0.45 0.45" diffuse="0.5 0.5 0.5" specular="0.1 0.1 0.1"/>

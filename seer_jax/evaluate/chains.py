@@ -23,7 +23,7 @@ import numpy as np
 from tqdm import tqdm
 
 from seer_jax.envs import symbolic
-from seer_jax.envs.env import PlayTableEnv
+from seer_jax.envs.env import PlayTableEnv, get_env
 from seer_jax.envs.render import make_renderer
 from seer_jax.envs.tasks import TASKS, instruction, task_id
 
@@ -103,7 +103,9 @@ def evaluate_chains(policy, variant: str = "D", num_chains: int = 1000, num_envs
         raise ValueError(f"num_envs must be >= 1, got {num_envs}")
     if max_steps < 1:
         raise ValueError(f"max_steps must be >= 1, got {max_steps}")
-    env = env or PlayTableEnv(variant)
+    env = env or get_env(variant)
+    if env.variant.name != variant:
+        raise ValueError(f"env is variant {env.variant.name!r}, asked to evaluate {variant!r}")
     chains = make_chains(num_chains, seed)
     needs_images = bool(getattr(policy, "needs_images", True))
     needs_priv = bool(getattr(policy, "needs_privileged", False))

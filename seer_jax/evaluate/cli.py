@@ -7,12 +7,12 @@ import json
 
 
 def _sim(args: argparse.Namespace) -> int:
-    from seer_jax.envs.env import PlayTableEnv
+    from seer_jax.envs.env import get_env
     from seer_jax.envs.experts import ExpertConfig
     from seer_jax.evaluate.chains import evaluate_chains
     from seer_jax.evaluate.policies import load_policy, make_policy
 
-    env = PlayTableEnv(args.variant)
+    env = get_env(args.variant)
     if args.checkpoint:
         policy = load_policy(args.checkpoint, num_worlds=min(args.num_envs, args.chains), export=args.export)
     else:

@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from seer_jax.envs.env import PlayTableEnv
-from seer_jax.envs.experts import ExpertConfig, ScriptedExpert
+from seer_jax.envs.experts import ExpertConfig, get_expert
 
 
 @runtime_checkable
@@ -54,7 +54,7 @@ class ExpertPolicy:
     needs_privileged = True
 
     def __init__(self, env: PlayTableEnv, config: ExpertConfig = ExpertConfig(), seed: int = 0):
-        self.expert = ScriptedExpert(env, config)
+        self.expert = get_expert(env, config)
         self._key = jax.random.key(seed)
         self._state = None
         self._replan: np.ndarray | None = None
