@@ -119,3 +119,30 @@ def test_a_few_steps_of_each_libero_10_task():
     for o in policy.obs:
         assert np.isfinite(o["state"]).all() and o["rgb_static"].std() > 0  # rendered, not blank
     print({e.task: e.instruction for e in eps})
+
+
+def test_cli_runs_a_seer_checkpoint(tmp_path):
+    """`seer-jax eval libero` end to end: a tiny gripper-width checkpoint, ensembling, one short episode."""
+    import argparse
+    from dataclasses import replace
+
+    import jax
+
+    from seer_jax.config import get_preset
+    from seer_jax.model.seer import init_params
+    from seer_jax.train.checkpoint import save_checkpoint
+
+    cfg = get_preset("tiny")
+    cfg = replace(cfg, model=replace(cfg.model, gripper_width=True))
+    save_checkpoint(tmp_path / "ckpt", 1, init_params(cfg.model, jax.random.key(0)), cfg,
+                    norm_stats={"mode": "none", "fixed_scale": [1.0] * 6})
+    parser = argparse.ArgumentParser()
+    libero.add_parser(parser.add_subparsers())
+    args = parser.parse_args(["libero", "--checkpoint", str(tmp_path / "ckpt"), "--tasks", "3", "--trials", "1",
+                              "--max-steps", "4", "--num-envs", "2", "--out", str(tmp_path / "out")])
+    assert args.suite == "libero_10" and not args.no_ensembling
+    assert args.func(args) == 0
+    m = json.loads((tmp_path / "out" / "metrics.json").read_text())
+    assert m["episodes"] == [{"task": 3, "trial": 0, "success": False, "steps": 4}]
+    assert m["per_task"]["3"]["language"] == libero.suite_tasks("libero_10")[3].language
+    assert len(list((tmp_path / "out" / "videos").glob("task03_trial00_*.gif"))) == 1
