@@ -50,4 +50,9 @@ def register(subparsers, name: str, help_text: str) -> None:
     sim.add_argument("--out", help="directory for metrics.json, chains.png and GIFs")
     sim.add_argument("--gifs", type=int, default=3, help="GIFs of the first chains (needs --out)")
     sim.set_defaults(func=_sim)
+    from seer_jax.evaluate.calvin import add_parser as add_calvin
+    from seer_jax.evaluate.libero import add_parser as add_libero
+
+    add_calvin(sub)
+    add_libero(sub)
     p.set_defaults(func=lambda a: p.print_help() or 2)
