@@ -117,6 +117,7 @@ def evaluate_chains(policy, variant: str = "D", num_chains: int = 1000, num_envs
     gifs = _Gifs(env, min(num_gifs, n), image_size, render_backend, out) if out and num_gifs else None
     gif_paths: list[str] = []
     completed = np.zeros(num_chains, np.int64)
+    chain_steps = np.zeros(num_chains, np.int64)
     tids = np.array([[task_id(t) for t in c] for _, c in chains], np.int32)
     bar = tqdm(total=num_chains, desc=f"chains ({variant})", unit="chain", disable=not progress)
     t_start = time.time()
@@ -132,6 +133,7 @@ def evaluate_chains(policy, variant: str = "D", num_chains: int = 1000, num_envs
         k = np.zeros(n, np.int64)  # current subtask
         t = np.zeros(n, np.int64)  # steps in the current subtask
         alive = np.ones(n, bool)
+        used = np.zeros(n, np.int64)  # control steps of each chain
         policy.reset(np.ones(n, bool))
         while alive.any():
             cur = tids[idx, np.minimum(k, CHAIN_LENGTH - 1)]
@@ -151,6 +153,7 @@ def evaluate_chains(policy, variant: str = "D", num_chains: int = 1000, num_envs
             state = env.step(state, jnp.asarray(actions))
             scene = env.scene_state(state)
             t += 1
+            used += alive
             total_steps += int(alive.sum())
             ok = np.asarray(env.success_all(start, scene))[np.arange(n), cur] & alive
             fail = alive & ~ok & (t >= max_steps)
@@ -164,6 +167,7 @@ def evaluate_chains(policy, variant: str = "D", num_chains: int = 1000, num_envs
                 t = np.where(nxt, 0, t)
                 policy.reset(nxt)
         completed[idx[real]] = k[real]
+        chain_steps[idx[real]] = used[real]
         if gifs is not None and b0 == 0:
             gif_paths = gifs.write(k)
         bar.update(int(real.sum()))
@@ -175,7 +179,8 @@ def evaluate_chains(policy, variant: str = "D", num_chains: int = 1000, num_envs
         "image_size": image_size if needs_images else None,
         "render_backend": renderer.name if renderer is not None else None,
         "policy": type(policy).__name__, "wall_s": elapsed, "env_steps": total_steps,
-        "completed": completed.tolist(),
+        "completed": completed.tolist(), "chain_steps": chain_steps.tolist(),
+        "chains": [{"init": s0, "tasks": c} for s0, c in chains],
     })
     if out:
         metrics["gifs"] = gif_paths
