@@ -38,8 +38,6 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 
 import numpy as np
 
-from seer_jax.evaluate.chains import summarize
-
 MAX_STEPS = 360
 CHAIN_LENGTH = 5
 
@@ -92,6 +90,9 @@ def evaluate_calvin(policy, env, oracle, annotations, env_state: Callable,
                     sequences: Iterable[tuple[Any, Sequence[str]]], max_steps: int = MAX_STEPS,
                     json_path: str | None = None, progress: bool = True) -> dict:
     """Run every chain; metrics as `chains.summarize` plus per-chain results (and `wall_s`)."""
+    # imported here: chains pulls in the MJX playtable (mujoco), which this module does not otherwise need
+    from seer_jax.evaluate.chains import summarize
+
     sequences = [(init, list(tasks)) for init, tasks in sequences]
     if not sequences:
         raise ValueError("no evaluation sequences")

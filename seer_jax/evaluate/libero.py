@@ -458,9 +458,12 @@ def _run(args: argparse.Namespace) -> int:
     num_envs = max(1, min(args.num_envs, args.trials * num_tasks))
     kwargs = {} if args.export else {"temporal_ensembling": not args.no_ensembling}
     policy = load_policy(args.checkpoint, num_worlds=num_envs, export=args.export, **kwargs)
-    m = evaluate_libero(policy, args.suite, args.trials, num_envs, args.max_steps, args.tasks,
-                        reference_first_obs=args.reference_first_obs, flip_upright=args.upright,
-                        out_dir=args.out, videos_per_task=args.videos if args.out else 0, json_path=args.json)
+    try:
+        m = evaluate_libero(policy, args.suite, args.trials, num_envs, args.max_steps, args.tasks,
+                            reference_first_obs=args.reference_first_obs, flip_upright=args.upright,
+                            out_dir=args.out, videos_per_task=args.videos if args.out else 0, json_path=args.json)
+    except ValueError as e:
+        raise SystemExit(f"error: {e}") from e
     print(json.dumps({"success_rate": m["success_rate"], "ci95": m["ci95"], "trials": m["trials"],
                       "per_task": {k: [v["success_rate"], v["ci95"]] for k, v in m["per_task"].items()}}, indent=2))
     return 0
