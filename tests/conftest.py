@@ -10,6 +10,13 @@ os.environ.setdefault("MUJOCO_GL", "osmesa")
 
 import pytest  # noqa: E402
 
+# TensorFlow imported after MuJoCo's OSMesa backend segfaults in one process; load it first when installed
+# (the same CPU-only set-up the data pipelines use), whatever order the test files are collected in.
+try:
+    import data_pipelines.tf_setup  # noqa: E402,F401
+except ModuleNotFoundError:
+    pass
+
 
 def pytest_collection_modifyitems(config, items):
     import jax
