@@ -1,10 +1,11 @@
 """The batched playtable environment: reset and step of N worlds under jit + vmap.
 
 Control scheme (CALVIN-like relative actions, 25 Hz): an action is 7 numbers in [-1, 1]:
-`a[0:3] * 0.02 m` moves the position target of the tool centre point (TCP) from where the TCP is now,
-`a[3:6] * 0.05 rad` moves the roll/pitch/yaw target (extrinsic x-y-z Euler angles of the gripper,
-identity = fingers pointing down) from the current angles, and `a[6] > 0` opens the gripper, `<= 0`
-closes it. Position actuators on the gripper's own slide/hinge joints track the targets through
+`a[0:3] * 0.02 m` moves the position target of the tool centre point (TCP), `a[3:6] * 0.05 rad` moves
+the roll/pitch/yaw target (extrinsic x-y-z Euler angles of the gripper, identity = fingers pointing
+down), and `a[6] > 0` opens the gripper, `<= 0` closes it. The target is kept between steps (a zero
+action holds the pose, also under a load) and is held within 3 cm / 0.15 rad of the measured pose, so
+pushing against something cannot wind it up. Position actuators on the gripper's own slide/hinge joints track the targets through
 physics (`SUBSTEPS` MJX steps of `TIMESTEP`), so the gripper is compliant and pushes, presses and
 grasps through contacts.
 
@@ -29,6 +30,8 @@ from seer_jax.envs import tasks as T
 
 MAX_REL_POS = 0.02  # m per step at |a| = 1
 MAX_REL_ORN = 0.05  # rad per step at |a| = 1
+MAX_LEAD_POS = 0.03  # m the target may lead the measured TCP
+MAX_LEAD_ORN = 0.15  # rad
 ROBOT_OBS_DIM = 7
 SCENE_OBS_DIM = 24
 
@@ -54,11 +57,13 @@ class SceneState:
     angles: jax.Array  # (3,) gripper roll, pitch, yaw joint values
     fingers: jax.Array  # (2,)
     grip: jax.Array  # () +1 open / -1 closed (last command)
+    target: jax.Array  # (6,) commanded x, y, z, yaw, pitch, roll (privileged: not in robot_obs)
 
 
 @struct.dataclass
 class EnvState:
     data: mjx.Data
+    target: jax.Array  # (6,) commanded x, y, z, yaw, pitch, roll
     grip: jax.Array  # () +1 open, -1 closed
     led: jax.Array  # () 0/1
     latched: jax.Array  # () bool: the button is held down (one toggle per press)
@@ -122,6 +127,8 @@ class PlayTableEnv:
         self._fq = np.array(L.finger_qpos)
         self._bq = np.array(L.block_qpos)
         self._bb = np.array(L.block_body)
+        self._lo = np.concatenate([S.WORKSPACE_LO, [-3.3, -0.8, -0.8]])
+        self._hi = np.concatenate([S.WORKSPACE_HI, [3.3, 0.8, 0.8]])
         self.reset = jax.jit(jax.vmap(self._reset_one))
         self.step = jax.jit(_batched(self._step_one))
         self.scene_state = jax.jit(jax.vmap(self._scene_one))
@@ -183,7 +190,7 @@ class PlayTableEnv:
         qpos = qpos.at[self._fq].set(S.FINGER_RANGE[1])
         d = self._data0.replace(qpos=qpos, qvel=jnp.zeros_like(self._data0.qvel))
         d = d.replace(ctrl=self._ctrl(qpos[self._gq], jnp.array(1.0)))
-        state = EnvState(data=d, grip=jnp.array(1.0), led=(led_on > 0).astype(jnp.float32),
+        state = EnvState(data=d, target=qpos[self._gq], grip=jnp.array(1.0), led=(led_on > 0).astype(jnp.float32),
                          latched=jnp.array(False), t=jnp.array(0, jnp.int32))
         state = state.replace(data=self._place_lights(state.data, bulb_on > 0, led_on > 0))
         return state.replace(data=mjx.kinematics(self.mx, state.data))
@@ -207,12 +214,12 @@ class PlayTableEnv:
         a = jnp.clip(action.astype(jnp.float32), -1.0, 1.0)
         q = state.data.qpos
         gq = q[self._gq]  # x y z yaw pitch roll
-        pos = jnp.clip(gq[:3] + a[:3] * MAX_REL_POS, S.WORKSPACE_LO, S.WORKSPACE_HI)
-        roll = jnp.clip(gq[5] + a[3] * MAX_REL_ORN, -0.8, 0.8)
-        pitch = jnp.clip(gq[4] + a[4] * MAX_REL_ORN, -0.8, 0.8)
-        yaw = jnp.clip(gq[3] + a[5] * MAX_REL_ORN, -3.3, 3.3)
+        delta = jnp.concatenate([a[:3] * MAX_REL_POS, a[5:2:-1] * MAX_REL_ORN])  # to x y z yaw pitch roll
+        lead = jnp.array([MAX_LEAD_POS] * 3 + [MAX_LEAD_ORN] * 3)
+        target = jnp.clip(state.target + delta, gq - lead, gq + lead)
+        target = jnp.clip(target, jnp.asarray(self._lo), jnp.asarray(self._hi))
         grip = jnp.where(a[6] > 0, 1.0, -1.0)
-        d = state.data.replace(ctrl=self._ctrl(jnp.concatenate([pos, jnp.stack([yaw, pitch, roll])]), grip))
+        d = state.data.replace(ctrl=self._ctrl(target, grip))
 
         def body(d, _):
             return mjx.step(self.mx, d), None
@@ -223,7 +230,7 @@ class PlayTableEnv:
         led = jnp.where(pressed & ~state.latched, 1.0 - state.led, state.led)
         latched = jnp.where(pressed, True, jnp.where(button > 0.5 * T.BUTTON_PRESSED, False, state.latched))
         d = self._place_lights(d, d.qpos[L.switch] > T.SWITCH_ON, led > 0.5)
-        return EnvState(data=d, grip=grip, led=led, latched=latched, t=state.t + 1)
+        return EnvState(data=d, target=target, grip=grip, led=led, latched=latched, t=state.t + 1)
 
     # ------------------------------------------------------------------ reading the state
     def _scene_one(self, state: EnvState) -> SceneState:
@@ -235,7 +242,7 @@ class PlayTableEnv:
             lights=jnp.stack([(q[L.switch] > T.SWITCH_ON).astype(jnp.float32), state.led]),
             block_pos=d.xpos[self._bb], block_mat=d.xmat[self._bb].reshape(3, 3, 3),
             tcp=gq[:3], tcp_mat=d.xmat[L.gripper_body].reshape(3, 3),
-            angles=jnp.stack([gq[5], gq[4], gq[3]]), fingers=q[self._fq], grip=state.grip,
+            angles=jnp.stack([gq[5], gq[4], gq[3]]), fingers=q[self._fq], grip=state.grip, target=state.target,
         )
 
     def _observe_one(self, state: EnvState) -> tuple[jax.Array, jax.Array]:

@@ -324,8 +324,10 @@ class ScriptedExpert:
         err = w[:3] - scene.tcp
         yaw_err = w[3] - scene.angles[2]
         cap = cfg.speed
-        a_pos = jnp.clip(err / E.MAX_REL_POS, -cap, cap)
-        a_orn = jnp.clip(jnp.stack([-scene.angles[0], -scene.angles[1], yaw_err]) / E.MAX_REL_ORN, -cap, cap)
+        # Steer the commanded target (privileged) onto the waypoint; judge arrival by the measured pose.
+        tgt = scene.target
+        a_pos = jnp.clip((w[:3] - tgt[:3]) / E.MAX_REL_POS, -cap, cap)
+        a_orn = jnp.clip(jnp.stack([-tgt[5], -tgt[4], w[3] - tgt[3]]) / E.MAX_REL_ORN, -cap, cap)
         noise = cfg.noise * jax.random.normal(key, (6,))
         a = jnp.concatenate([jnp.clip(a_pos + noise[:3], -1, 1), jnp.clip(a_orn + noise[3:], -1, 1), w[4][None]])
         reached = (jnp.linalg.norm(err) < w[5]) & (jnp.abs(yaw_err) < 0.08)

@@ -4,7 +4,8 @@
   call; needs `warp-lang`. The physics state (which MJX steps with `impl="jax"`) is copied into Warp
   data by position (qpos, mocap) and Warp recomputes kinematics before rendering.
 - `MujocoRenderer`: `mujoco.Renderer` (OpenGL: EGL on a GPU machine, OSMesa on a CPU), one world and
-  camera at a time.
+  camera at a time, in a child process (OSMesa and TensorFlow cannot share a process; see
+  `seer_jax.envs.__init__`).
 
 `make_renderer(env, size, num_worlds, backend="auto")` picks Warp when it is importable.
 Both return `(rgb_static, rgb_gripper)`, each (N, size, size, 3) uint8.
@@ -18,7 +19,6 @@ from typing import Protocol
 
 import jax
 import jax.numpy as jnp
-import mujoco
 import numpy as np
 
 from seer_jax.envs.env import EnvState, PlayTableEnv
@@ -39,55 +39,86 @@ def warp_available() -> bool:
     return importlib.util.find_spec("warp") is not None
 
 
-# One GL renderer per (model, size) for the life of the process. Freeing a mujoco.Renderer frees its
-# MjrContext in whatever GL context is current, which breaks another live renderer (seen with OSMesa:
-# the second renderer of a process then returns garbage); kept renderers are never freed.
-_GL_RENDERERS: dict[tuple[int, int], tuple[mujoco.MjModel, mujoco.Renderer]] = {}
+def _gl_worker(conn, variant, size: int) -> None:
+    """Child process: render qpos/mocap batches sent over `conn` with mujoco.Renderer."""
+    import mujoco as mj
+
+    from seer_jax.envs.scene import Layout, build_model
+
+    m = build_model(variant)
+    cams = [Layout.of(m).static_cam, Layout.of(m).gripper_cam]
+    r = mj.Renderer(m, size, size)
+    d = mj.MjData(m)
+    while True:
+        msg = conn.recv()
+        if msg is None:
+            return
+        try:
+            qpos, mocap = msg
+            out = np.empty((2, qpos.shape[0], size, size, 3), np.uint8)
+            for i in range(qpos.shape[0]):
+                d.qpos[:] = qpos[i]
+                d.mocap_pos[:] = mocap[i]
+                mj.mj_kinematics(m, d)
+                mj.mj_camlight(m, d)
+                for c, cam in enumerate(cams):
+                    r.update_scene(d, camera=cam)
+                    out[c, i] = r.render()
+            conn.send((out[0], out[1]))
+        except Exception as e:  # report to the parent instead of dying silently
+            conn.send(f"{type(e).__name__}: {e}")
 
 
-def _gl_renderer(m: mujoco.MjModel, size: int) -> mujoco.Renderer:
-    key = (id(m), size)
-    if key not in _GL_RENDERERS:
-        _GL_RENDERERS[key] = (m, mujoco.Renderer(m, size, size))
-    return _GL_RENDERERS[key][1]
+# One worker per (variant, size), kept for the life of the process (starting one costs seconds).
+_WORKERS: dict = {}
+
+
+def _worker(variant, size: int):
+    import multiprocessing as mp
+
+    from seer_jax.envs import GL_WORKER_FLAG
+
+    key = (variant, size)
+    w = _WORKERS.get(key)
+    if w is None or not w[0].is_alive():
+        ctx = mp.get_context("spawn")
+        parent, child = ctx.Pipe()
+        os.environ[GL_WORKER_FLAG] = "1"
+        try:
+            p = ctx.Process(target=_gl_worker, args=(child, variant, size), daemon=True)
+            p.start()
+        finally:
+            del os.environ[GL_WORKER_FLAG]
+        w = _WORKERS[key] = (p, parent)
+    return w[1]
 
 
 class MujocoRenderer:
-    """OpenGL rendering through `mujoco.Renderer`, world by world."""
+    """OpenGL rendering through `mujoco.Renderer` in a child process, world by world."""
 
     name = "mujoco"
 
     def __init__(self, env: PlayTableEnv, size: int):
-        if "MUJOCO_GL" not in os.environ:
-            raise RuntimeError("mujoco.Renderer needs MUJOCO_GL set before mujoco is imported "
-                               "(egl on a GPU machine, osmesa on a CPU: apt-get install libosmesa6)")
+        if os.environ.get("MUJOCO_GL", "").lower() not in ("egl", "osmesa", "glx", "glfw"):
+            raise RuntimeError("mujoco.Renderer needs MUJOCO_GL=egl (GPU machine) or MUJOCO_GL=osmesa "
+                               "(CPU: apt-get install libosmesa6)")
         self.env, self.size = env, int(size)
         m = env.model
         if self.size > min(m.vis.global_.offwidth, m.vis.global_.offheight):
             raise ValueError(f"image size {size} exceeds the offscreen buffer "
                              f"{m.vis.global_.offwidth}x{m.vis.global_.offheight}")
-        self._r = _gl_renderer(m, self.size)
-        self._d = mujoco.MjData(m)
-        self._cams = [env.layout.static_cam, env.layout.gripper_cam]
+        self._conn = _worker(env.variant, self.size)
 
     def render(self, state: EnvState) -> tuple[np.ndarray, np.ndarray]:
         return self.render_arrays(state.data.qpos, state.data.mocap_pos)
 
     def render_arrays(self, qpos, mocap_pos) -> tuple[np.ndarray, np.ndarray]:
         """Both cameras of N worlds given their positions: qpos (N, nq), mocap_pos (N, nmocap, 3)."""
-        qpos, mocap = np.asarray(qpos), np.asarray(mocap_pos)
-        n = qpos.shape[0]
-        out = np.empty((2, n, self.size, self.size, 3), np.uint8)
-        m, d = self.env.model, self._d
-        for i in range(n):
-            d.qpos[:] = qpos[i]
-            d.mocap_pos[:] = mocap[i]
-            mujoco.mj_kinematics(m, d)
-            mujoco.mj_camlight(m, d)
-            for c, cam in enumerate(self._cams):
-                self._r.update_scene(d, camera=cam)
-                out[c, i] = self._r.render()
-        return out[0], out[1]
+        self._conn.send((np.asarray(qpos, np.float64), np.asarray(mocap_pos, np.float64)))
+        reply = self._conn.recv()
+        if isinstance(reply, str):
+            raise RuntimeError(f"the mujoco render worker failed: {reply}")
+        return reply
 
 
 class WarpRenderer:
