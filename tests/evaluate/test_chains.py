@@ -99,3 +99,17 @@ def test_variant_mismatch_and_missing_policy_are_clear():
         evaluate_chains(NoopPolicy(), "D", num_chains=1, num_envs=1, env=get_env("A"), progress=False)
     with pytest.raises(RuntimeError):
         load_policy("/nonexistent/checkpoint", num_worlds=1)
+
+
+def test_cli_eval_sim_noop(tmp_path, capsys):
+    from seer_jax.cli import main
+
+    path = tmp_path / "noop.json"
+    rc = main(["eval", "sim", "--policy", "noop", "--variant", "A", "--chains", "2", "--num-envs", "2",
+               "--max-steps", "5", "--json", str(path)])
+    assert rc == 0
+    m = json.loads(path.read_text())
+    assert m["avg_len"] == 0.0 and m["num_chains"] == 2 and m["policy"] == "NoopPolicy"
+    assert '"avg_len": 0.0' in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        main(["eval", "sim", "--variant", "A"])  # neither --checkpoint nor --policy
