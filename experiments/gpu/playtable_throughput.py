@@ -78,7 +78,7 @@ def render(env, state, backend: str, size: int, n: int, calls: int) -> dict:
     for _ in range(calls):
         s, g = r.render(state)
     dt = time.perf_counter() - t
-    frames = 2 * n * calls
+    frames = 2 * s.shape[0] * calls
     return {"backend": backend, "worlds": n, "size": size, "calls": calls, "build_and_first_s": build_s,
             "frames_per_s": frames / dt, "mean_pixel": float(s.mean()), "pixel_std": float(s.std())}
 
@@ -144,12 +144,12 @@ def main() -> int:
                     res["skipped"].append({"what": f"{backend} {size}px {n} worlds", "why": "time budget"})
                     continue
                 # mujoco.Renderer draws one frame at a time: a few dozen worlds give its rate.
-                m = n if backend == "warp" else 32
+                m = n if backend == "warp" else min(n, 32)
                 sub = jax.tree_util.tree_map(lambda x: x[:m], state)
                 try:
                     r = render(env, sub, backend, size, m, calls=5 if backend == "warp" else 2)
                     if backend == "mujoco":
-                        r["note"] = "serial renderer: rate measured on 32 worlds, independent of the batch"
+                        r["note"] = f"serial renderer: rate measured on {m} worlds, independent of the batch"
                     res["render"].append(r)
                     print(json.dumps(r), flush=True)
                 except Exception as e:

@@ -129,8 +129,10 @@ class WarpRenderer:
     def __init__(self, env: PlayTableEnv, size: int, num_worlds: int):
         if not warp_available():
             raise RuntimeError("the warp renderer needs warp-lang (pip install warp-lang==1.18.0)")
+        import warp
         from mujoco import mjx
 
+        warp.config.quiet = True
         self.env, self.size, self.num_worlds = env, int(size), int(num_worlds)
         m = env.model
         self._mx = mjx.put_model(m, impl="warp")
