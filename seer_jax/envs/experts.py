@@ -131,9 +131,9 @@ class Planner:
         return _pack(self._leave(s) + [
             _w(x0, b[1], Z_SAFE, 0.0, CLOSED, tol=0.01),
             _w(x0, b[1], z, 0.0, CLOSED, tol=0.005),
-            _w(b[0] + sign * 0.15, b[1], z, 0.0, CLOSED, tol=0.01),
-            _w(b[0] + sign * 0.13, b[1], z, 0.0, CLOSED, tol=0.01),
-            _w(b[0] + sign * 0.13, b[1], Z_SAFE, 0.0, CLOSED, tol=0.02)])
+            _w(b[0] + sign * 0.12, b[1], z, 0.0, CLOSED, tol=0.01),
+            _w(b[0] + sign * 0.12 - sign * 0.02, b[1], z, 0.0, CLOSED, tol=0.01),
+            _w(b[0] + sign * 0.10, b[1], Z_SAFE, 0.0, CLOSED, tol=0.02)])
 
     def open_drawer(self, s):
         f = self.f
