@@ -4,8 +4,8 @@
   call; needs `warp-lang`. The physics state (which MJX steps with `impl="jax"`) is copied into Warp
   data by position (qpos, mocap) and Warp recomputes kinematics before rendering.
 - `MujocoRenderer`: `mujoco.Renderer` (OpenGL: EGL on a GPU machine, OSMesa on a CPU), one world and
-  camera at a time, in a child process (OSMesa and TensorFlow cannot share a process; see
-  `seer_jax.envs.__init__`).
+  camera at a time, in a child process (`seer_jax.envs.gl_worker`: OSMesa and TensorFlow cannot share a
+  process; see `seer_jax.envs.__init__`).
 
 `make_renderer(env, size, num_worlds, backend="auto")` picks Warp when it is importable.
 Both return `(rgb_static, rgb_gripper)`, each (N, size, size, 3) uint8.
@@ -13,8 +13,12 @@ Both return `(rgb_static, rgb_gripper)`, each (N, size, size, 3) uint8.
 
 from __future__ import annotations
 
+import atexit
 import importlib.util
 import os
+import pickle
+import subprocess
+import sys
 from typing import Protocol
 
 import jax
@@ -39,58 +43,51 @@ def warp_available() -> bool:
     return importlib.util.find_spec("warp") is not None
 
 
-def _gl_worker(conn, variant, size: int) -> None:
-    """Child process: render qpos/mocap batches sent over `conn` with mujoco.Renderer."""
-    import mujoco as mj
+class _GLWorker:
+    """A `python -m seer_jax.envs.gl_worker` child rendering one (variant, size)."""
 
-    from seer_jax.envs.scene import Layout, build_model
+    def __init__(self, variant, size: int):
+        from seer_jax.envs import GL_WORKER_FLAG
 
-    m = build_model(variant)
-    cams = [Layout.of(m).static_cam, Layout.of(m).gripper_cam]
-    r = mj.Renderer(m, size, size)
-    d = mj.MjData(m)
-    while True:
-        msg = conn.recv()
-        if msg is None:
-            return
+        env = dict(os.environ, **{GL_WORKER_FLAG: "1"})
+        self.proc = subprocess.Popen([sys.executable, "-m", "seer_jax.envs.gl_worker"], stdin=subprocess.PIPE,
+                                     stdout=subprocess.PIPE, env=env)
+        self._send((variant, size))
+
+    def _send(self, obj):
+        pickle.dump(obj, self.proc.stdin, protocol=pickle.HIGHEST_PROTOCOL)
+        self.proc.stdin.flush()
+
+    def render(self, qpos: np.ndarray, mocap: np.ndarray):
+        if self.proc.poll() is not None:
+            raise RuntimeError(f"the mujoco render worker exited with code {self.proc.returncode}")
+        self._send((qpos, mocap))
         try:
-            qpos, mocap = msg
-            out = np.empty((2, qpos.shape[0], size, size, 3), np.uint8)
-            for i in range(qpos.shape[0]):
-                d.qpos[:] = qpos[i]
-                d.mocap_pos[:] = mocap[i]
-                mj.mj_kinematics(m, d)
-                mj.mj_camlight(m, d)
-                for c, cam in enumerate(cams):
-                    r.update_scene(d, camera=cam)
-                    out[c, i] = r.render()
-            conn.send((out[0], out[1]))
-        except Exception as e:  # report to the parent instead of dying silently
-            conn.send(f"{type(e).__name__}: {e}")
+            reply = pickle.load(self.proc.stdout)
+        except EOFError:
+            raise RuntimeError("the mujoco render worker died (is MUJOCO_GL's library installed?)") from None
+        if isinstance(reply, str):
+            raise RuntimeError(f"the mujoco render worker failed: {reply}")
+        return reply
+
+    def close(self):
+        if self.proc.poll() is None:
+            self._send(None)
+            self.proc.wait(timeout=10)
 
 
 # One worker per (variant, size), kept for the life of the process (starting one costs seconds).
 _WORKERS: dict = {}
 
 
-def _worker(variant, size: int):
-    import multiprocessing as mp
-
-    from seer_jax.envs import GL_WORKER_FLAG
-
+def _worker(variant, size: int) -> _GLWorker:
     key = (variant, size)
     w = _WORKERS.get(key)
-    if w is None or not w[0].is_alive():
-        ctx = mp.get_context("spawn")
-        parent, child = ctx.Pipe()
-        os.environ[GL_WORKER_FLAG] = "1"
-        try:
-            p = ctx.Process(target=_gl_worker, args=(child, variant, size), daemon=True)
-            p.start()
-        finally:
-            del os.environ[GL_WORKER_FLAG]
-        w = _WORKERS[key] = (p, parent)
-    return w[1]
+    if w is None or w.proc.poll() is not None:
+        if not _WORKERS:
+            atexit.register(lambda: [x.close() for x in _WORKERS.values()])
+        w = _WORKERS[key] = _GLWorker(variant, size)
+    return w
 
 
 class MujocoRenderer:
@@ -107,18 +104,14 @@ class MujocoRenderer:
         if self.size > min(m.vis.global_.offwidth, m.vis.global_.offheight):
             raise ValueError(f"image size {size} exceeds the offscreen buffer "
                              f"{m.vis.global_.offwidth}x{m.vis.global_.offheight}")
-        self._conn = _worker(env.variant, self.size)
+        self._worker = _worker(env.variant, self.size)
 
     def render(self, state: EnvState) -> tuple[np.ndarray, np.ndarray]:
         return self.render_arrays(state.data.qpos, state.data.mocap_pos)
 
     def render_arrays(self, qpos, mocap_pos) -> tuple[np.ndarray, np.ndarray]:
         """Both cameras of N worlds given their positions: qpos (N, nq), mocap_pos (N, nmocap, 3)."""
-        self._conn.send((np.asarray(qpos, np.float64), np.asarray(mocap_pos, np.float64)))
-        reply = self._conn.recv()
-        if isinstance(reply, str):
-            raise RuntimeError(f"the mujoco render worker failed: {reply}")
-        return reply
+        return self._worker.render(np.asarray(qpos, np.float64), np.asarray(mocap_pos, np.float64))
 
 
 class WarpRenderer:
