@@ -7,7 +7,7 @@ from seer_jax.envs.build_data import build_dataset
 
 
 def test_build_small_dataset(tmp_path):
-    r = build_dataset(tmp_path, ["B"], episodes_per_task=1, play_episodes=2, image_size=32, seed=3, num_envs=2,
+    r = build_dataset(tmp_path, ["B"], episodes_per_task=1, play_episodes=2, image_size=32, seed=3, num_envs=4,
                       play_steps=12, tasks=["turn_on_led", "open_drawer"], render_backend="mujoco",
                       progress=False)
     assert r["demos"]["succeeded"] == 2

@@ -11,7 +11,7 @@ from seer_jax.envs import symbolic
 from seer_jax.envs.env import get_env
 from seer_jax.envs.scene import SUBSTEPS
 
-N = 8
+N = 4  # the worlds count other tests use too: one compile
 # Measured here: about 2,000 world-physics-steps/s on 2 shared cores; a 7-link arm gives about 30.
 FLOOR = 300.0
 
