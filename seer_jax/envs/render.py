@@ -49,7 +49,9 @@ class _GLWorker:
     def __init__(self, variant, size: int):
         from seer_jax.envs import GL_WORKER_FLAG
 
-        env = dict(os.environ, **{GL_WORKER_FLAG: "1"})
+        root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+        path = os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH", "")) if p)
+        env = dict(os.environ, **{GL_WORKER_FLAG: "1", "PYTHONPATH": path})
         self.proc = subprocess.Popen([sys.executable, "-m", "seer_jax.envs.gl_worker"], stdin=subprocess.PIPE,
                                      stdout=subprocess.PIPE, env=env)
         self._send((variant, size))
