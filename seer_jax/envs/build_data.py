@@ -23,7 +23,7 @@ import numpy as np
 from tqdm import tqdm
 
 from seer_jax.envs import symbolic
-from seer_jax.envs.env import ROBOT_OBS_DIM, SCENE_OBS_DIM, get_env
+from seer_jax.envs.env import SCENE_OBS_DIM, get_env
 from seer_jax.envs.experts import ExpertConfig, get_expert
 from seer_jax.envs.render import make_renderer
 from seer_jax.envs.rollout import Recording, observe_symbolic, random_valid_task, run_subtasks
@@ -34,23 +34,10 @@ MAX_STEPS = 360
 
 
 def features(image_size: int):
-    from data_pipelines.tf_setup import tfds
-    from data_pipelines.writer import rlds_features
+    """The playtable RLDS FeaturesDict (one definition, shared with the data pipelines' synthetic sets)."""
+    from data_pipelines.synthetic import playtable_features
 
-    F = tfds.features
-    img = F.Image(shape=(image_size, image_size, 3), dtype=np.uint8, encoding_format="jpeg")
-    step = {
-        "observation": F.FeaturesDict({
-            "rgb_static": img, "rgb_gripper": img,
-            "robot_obs": F.Tensor(shape=(ROBOT_OBS_DIM,), dtype=np.float32),
-            "scene_obs": F.Tensor(shape=(SCENE_OBS_DIM,), dtype=np.float32),
-        }),
-        "action": F.Tensor(shape=(7,), dtype=np.float32),
-        "language_instruction": F.Text(),
-    }
-    meta = F.FeaturesDict({"task": F.Text(), "variant": F.Text(), "episode_id": F.Scalar(dtype=np.int64),
-                           "seed": F.Scalar(dtype=np.int64)})
-    return rlds_features(step, meta)
+    return playtable_features(image_size, SCENE_OBS_DIM)
 
 
 def _jpeg(img: np.ndarray) -> bytes:
