@@ -294,7 +294,7 @@ class Policy:
         self.temporal_ensembling, self.ensembling_temp = temporal_ensembling, ensembling_temp
         self.image_shapes = dict(image_shapes) if image_shapes else None
         self._text = np.zeros((num_worlds, text_dim), np.float32)
-        self._text_dev = jnp.asarray(self._text)
+        self._text_dev = jnp.array(self._text, copy=True)  # no alias of the buffer mutated on reset
         self._starting = np.ones(num_worlds, bool)
         self.episode_steps = np.zeros(num_worlds, np.int64)
 
@@ -370,7 +370,7 @@ class Policy:
         if starting.any():
             worlds = np.flatnonzero(starting)
             self._text[worlds] = self._instructions([obs["instruction"][i] for i in worlds])
-            self._text_dev = jnp.asarray(self._text)
+            self._text_dev = jnp.array(self._text, copy=True)  # no alias of the buffer mutated on reset
         inputs = jax.device_put({**inputs, "reset": starting})  # one transfer call for the step's inputs
         inputs["text"] = self._text_dev
         outputs, self._cache = self._step_fn(self._cache, inputs)

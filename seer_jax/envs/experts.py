@@ -4,6 +4,8 @@ At the start of a subtask, `plan` turns the privileged scene state into up to `M
 (TCP position, yaw, gripper, tolerance, dwell). `act` then steers toward the current waypoint with the
 same 7-D relative actions a policy sends, and moves to the next one when the TCP is within tolerance and
 has dwelt there (or after `PHASE_TIMEOUT` steps, for pushes against something that stops the gripper).
+A plan that runs out before the task's detector fires is planned again from the scene then (`replan`):
+the experts retry within the subtask's step limit, as a closed-loop operator would.
 `ExpertConfig` sets the speed (a cap on |action|) and Gaussian action noise.
 """
 
@@ -25,8 +27,10 @@ MAX_WAYPOINTS = 12
 PHASE_TIMEOUT = 45  # control steps
 Z_SAFE = 0.14  # travel height of the TCP
 OPEN, CLOSED = 1.0, -1.0
-# A waypoint row: x, y, z, yaw, grip, tolerance (m), dwell (steps).
-WP = 7
+CONTACT_SPEED = 0.5  # speed factor of strokes that push something (blocks, drawer, door, switch)
+DRAWER_FULL = 0.15  # m: lift from / place in the drawer first pull it at least this far open
+# A waypoint row: x, y, z, yaw, grip, tolerance (m), dwell (steps), speed factor.
+WP = 8
 # The plan id after the tasks: random motion (play data), 4 random waypoints with random gripper states.
 EXPLORE = len(T.TASKS)
 
@@ -57,8 +61,13 @@ def wrap_half(a):
     return (a + jnp.pi / 2) % jnp.pi - jnp.pi / 2
 
 
-def _w(x, y, z, yaw, grip, tol=0.006, dwell=0):
-    return jnp.stack([jnp.asarray(v, jnp.float32) for v in (x, y, z, yaw, grip, tol, dwell)])
+def _w(x, y, z, yaw, grip, tol=0.006, dwell=0, speed=1.0):
+    return jnp.stack([jnp.asarray(v, jnp.float32) for v in (x, y, z, yaw, grip, tol, dwell, speed)])
+
+
+def _extent_xy(mat: jax.Array, half: jax.Array) -> jax.Array:
+    """Half extents of a box along world x and y."""
+    return jnp.abs(mat[:2, :]) @ half
 
 
 def _pack(rows) -> tuple[jax.Array, jax.Array]:
@@ -100,6 +109,14 @@ class Planner:
     def lift(self, s, p, i):
         return _pack(self._leave(s) + self._grasp(s, p, i, self._grasp_yaw(p, i), 0.1))
 
+    def lift_drawer(self, s, p, i):
+        """Lift block i from the drawer, pulling the drawer fully open first if it is not (the block
+        rides along: it is grasped where it will be)."""
+        opened = s.replace(block_pos=s.block_pos.at[i, 1].add(-(self.DRAWER_OPEN_END - s.drawer)))
+        yaw = self._grasp_yaw(p, i)
+        return self._drawer_first(s, _pack(self._leave(s) + self._pull_drawer(s) + self._grasp(opened, p, i, yaw, 0.1)),
+                                  self.lift(s, p, i))
+
     def lift_slider(self, s, p, i):
         b = s.block_pos[i]
         yaw = self._grasp_yaw(p, i)  # blocks on the shelf lie along y: fingers close across x
@@ -123,28 +140,48 @@ class Planner:
             _w(b[0], b[1], Z_SAFE, yaw + sign * jnp.pi / 2, OPEN, tol=0.02)])
 
     def push(self, s, p, i, sign):
+        """Descend behind block i and push it 12 cm along x. The pusher descends 3 cm behind the block's
+        face, or into a narrower gap before a block in the lane behind; where no gap fits the pusher
+        (2 x 1.3 cm plus 4 mm), it descends behind that block and pushes both."""
         b = s.block_pos[i]
-        m = s.block_mat[i]
-        ex = jnp.abs(m[0, 0]) * T.HALF[i, 0] + jnp.abs(m[0, 1]) * T.HALF[i, 1]
-        x0 = b[0] - sign * (ex + 0.03)
+        ext = jax.vmap(_extent_xy)(s.block_mat, T.HALF)  # (3, 2) half extents along world x, y
+        behind = -sign * (s.block_pos[:, 0] - b[0])  # centre distance on the approach side
+        lane = (jnp.abs(s.block_pos[:, 1] - b[1]) < ext[:, 1] + 0.02) & (behind > 0) & p.on_desk() & \
+               (jnp.arange(3) != i)
+        gap = jnp.where(lane, behind - ext[:, 0] - ext[i, 0], jnp.inf)  # face to face
+        j = jnp.argmin(gap)
+        standoff = jnp.clip(gap[j] / 2, 0.017, 0.03)  # pusher centre to block i's face
+        x0 = jnp.where(gap[j] >= 0.034, b[0] - sign * (ext[i, 0] + standoff),
+                       s.block_pos[j, 0] - sign * (ext[j, 0] + 0.03))
         z = 0.024
         return _pack(self._leave(s) + [
             _w(x0, b[1], Z_SAFE, 0.0, CLOSED, tol=0.01),
             _w(x0, b[1], z, 0.0, CLOSED, tol=0.005),
-            _w(b[0] + sign * 0.12, b[1], z, 0.0, CLOSED, tol=0.01),
+            _w(b[0] + sign * 0.12, b[1], z, 0.0, CLOSED, tol=0.01, speed=CONTACT_SPEED),
             _w(b[0] + sign * 0.12 - sign * 0.02, b[1], z, 0.0, CLOSED, tol=0.01),
             _w(b[0] + sign * 0.10, b[1], Z_SAFE, 0.0, CLOSED, tol=0.02)])
 
-    def open_drawer(self, s):
+    DRAWER_OPEN_END = 0.168  # drawer position the opening stroke aims at
+
+    def _pull_drawer(self, s):
+        """Hook the handle from above and pull the drawer to `DRAWER_OPEN_END`, then rise (5 rows)."""
         f = self.f
         x, y = f.drawer_x, f.drawer_y - s.drawer - self.handle_gap
-        y_end = f.drawer_y - 0.168 - self.handle_gap
-        return _pack(self._leave(s) + [
-            _w(x, y, Z_SAFE, 0.0, CLOSED, tol=0.008),
-            _w(x, y, 0.075, 0.0, CLOSED, tol=0.004),
-            _w(x, y, 0.045, 0.0, CLOSED, tol=0.005),
-            _w(x, y_end, 0.045, 0.0, CLOSED, tol=0.006),
-            _w(x, y_end, Z_SAFE, 0.0, CLOSED, tol=0.02)])
+        y_end = f.drawer_y - self.DRAWER_OPEN_END - self.handle_gap
+        return [_w(x, y, Z_SAFE, 0.0, CLOSED, tol=0.008),
+                _w(x, y, 0.075, 0.0, CLOSED, tol=0.004),
+                _w(x, y, 0.045, 0.0, CLOSED, tol=0.005),
+                _w(x, y_end, 0.045, 0.0, CLOSED, tol=0.006, speed=CONTACT_SPEED),
+                _w(x, y_end, Z_SAFE, 0.0, CLOSED, tol=0.02)]
+
+    def open_drawer(self, s):
+        return _pack(self._leave(s) + self._pull_drawer(s))
+
+    def _drawer_first(self, s, plan_open, plan_as_is):
+        """`plan_open` (which pulls the drawer open first) where the drawer is less than `DRAWER_FULL`
+        open: the back of a half-open drawer is under the cabinet, out of the gripper's reach."""
+        need = s.drawer < DRAWER_FULL
+        return tuple(jnp.where(need, a, b) for a, b in zip(plan_open, plan_as_is))
 
     def close_drawer(self, s):
         f = self.f
@@ -154,7 +191,7 @@ class Planner:
         return _pack(self._leave(s) + [
             _w(x, y, Z_SAFE, 0.0, CLOSED, tol=0.01),
             _w(x, y, 0.05, 0.0, CLOSED, tol=0.006),
-            _w(x, y_end, 0.05, 0.0, CLOSED, tol=0.006),
+            _w(x, y_end, 0.05, 0.0, CLOSED, tol=0.006, speed=CONTACT_SPEED),
             _w(x, y_end - 0.03, 0.05, 0.0, CLOSED, tol=0.01),
             _w(x, y_end - 0.03, Z_SAFE, 0.0, CLOSED, tol=0.02)])
 
@@ -168,7 +205,7 @@ class Planner:
         return _pack(self._leave(s) + [
             _w(x0, 0.09, z, 0.0, CLOSED, tol=0.01),
             _w(x0, y, z, 0.0, CLOSED, tol=0.005),
-            _w(x1, y, z, 0.0, CLOSED, tol=0.008),
+            _w(x1, y, z, 0.0, CLOSED, tol=0.008, speed=CONTACT_SPEED),
             _w(x1, 0.09, z, 0.0, CLOSED, tol=0.01)])
 
     def switch(self, s, sign):
@@ -181,7 +218,7 @@ class Planner:
         return _pack(self._leave(s) + [
             _w(x0, sy, Z_SAFE, 0.0, CLOSED, tol=0.01),
             _w(x0, sy, 0.036, 0.0, CLOSED, tol=0.005),
-            _w(x1, sy, 0.036, 0.0, CLOSED, tol=0.006),
+            _w(x1, sy, 0.036, 0.0, CLOSED, tol=0.006, speed=CONTACT_SPEED),
             _w(x1, sy, Z_SAFE, 0.0, CLOSED, tol=0.02)])
 
     def button(self, s):
@@ -222,10 +259,13 @@ class Planner:
         return candidates[jnp.argmax(dist)]
 
     def place_drawer(self, s, p):
+        """Put the held block in the drawer, in its part clear of the cabinet front (a half-open drawer's
+        back is under the cabinet, out of reach)."""
         f = self.f
         i = self._held(p)
         cy = f.drawer_y - s.drawer
-        cand = jnp.array([[f.drawer_x + dx, cy] for dx in (-0.07, 0.0, 0.07)])
+        y = jnp.clip(cy, cy - f.drawer_depth / 2 + 0.035, S.CAB_FRONT_Y - 0.05)
+        cand = jnp.stack([jnp.array([f.drawer_x + dx, 0.0]) for dx in (-0.07, 0.0, 0.07)]).at[:, 1].set(y)
         dest = self._free_spot(s, i, cand)
         return _pack(self._release(s, p, i, dest, S.DRAWER_FLOOR_Z + 0.002, s.angles[2]))
 
@@ -284,7 +324,7 @@ class Planner:
         }
         for i, c in enumerate(T.COLORS):
             b[f"lift_{c}_block_table"] = lambda s, p, i=i: self.lift(s, p, i)
-            b[f"lift_{c}_block_drawer"] = lambda s, p, i=i: self.lift(s, p, i)
+            b[f"lift_{c}_block_drawer"] = lambda s, p, i=i: self.lift_drawer(s, p, i)
             b[f"lift_{c}_block_slider"] = lambda s, p, i=i: self.lift_slider(s, p, i)
             for side, sign in (("left", 1.0), ("right", -1.0)):
                 b[f"rotate_{c}_block_{side}"] = lambda s, p, i=i, g=sign: self.rotate(s, p, i, g)
@@ -318,12 +358,20 @@ class ScriptedExpert:
         return jax.tree_util.tree_map(lambda a, b: jnp.where(mask.reshape((-1,) + (1,) * (a.ndim - 1)), b, a),
                                       old, new)
 
+    def replan(self, st: ExpertState, scene: E.SceneState, task_ids, key: jax.Array, mask: np.ndarray) -> ExpertState:
+        """Plan `task_ids` afresh from the scene now in the worlds where `mask` (N,) is set (host-side)."""
+        mask = np.array(mask, bool)  # a copy: the dispatched `where` must not see the caller's buffer change
+        if not mask.any():
+            return st
+        fresh = self.start(scene, jnp.asarray(task_ids, jnp.int32), jax.random.split(key, len(mask)))
+        return self.restart(st, fresh, jnp.asarray(mask))
+
     def _act_one(self, st: ExpertState, scene: E.SceneState, key: jax.Array):
         cfg = self.config
         w = st.plan[jnp.minimum(st.phase, st.n - 1)]
         err = w[:3] - scene.tcp
         yaw_err = w[3] - scene.angles[2]
-        cap = cfg.speed
+        cap = cfg.speed * w[7]
         # Steer the commanded target (privileged) onto the waypoint; judge arrival by the measured pose.
         tgt = scene.target
         a_pos = jnp.clip((w[:3] - tgt[:3]) / E.MAX_REL_POS, -cap, cap)

@@ -54,7 +54,7 @@ def run_subtasks(env: PlayTableEnv, expert: ScriptedExpert, state: EnvState, tas
     """Run task `task_ids[i]` in every active world; returns (state, success (N,), steps (N,), key).
 
     A world stops at its first success (its last recorded step is the one that achieved it) or after
-    `max_steps`; inactive worlds are stepped with a still gripper and not recorded. `EXPLORE` worlds run
+    `max_steps`; a plan that runs out before its detector fires is planned again; inactive worlds are stepped with a still gripper and not recorded. `EXPLORE` worlds run
     their random-motion plan to its end and count as successful.
     """
     n = len(task_ids)
@@ -71,7 +71,8 @@ def run_subtasks(env: PlayTableEnv, expert: ScriptedExpert, state: EnvState, tas
     for _ in range(max_steps):
         if not active.any():
             break
-        key, k = jax.random.split(key)
+        key, k, kr = jax.random.split(key, 3)
+        est = expert.replan(est, scene, plan_ids, kr, np.asarray(expert.finished(est)) & active & ~explore)
         est, a = expert.act(est, scene, jax.random.split(k, n))
         a = np.asarray(a)
         a = np.where(active[:, None], a, np.concatenate([np.zeros((n, 6), np.float32), a[:, 6:]], axis=1))

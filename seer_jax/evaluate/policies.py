@@ -69,14 +69,15 @@ class ExpertPolicy:
             raise ValueError("the expert policy needs obs['privileged'] (scene state and task ids)")
         scene, task = priv["scene"], jnp.asarray(priv["task_id"], jnp.int32)
         n = int(task.shape[0])
-        if self._replan is None or self._replan.shape != (n,):
-            self._replan = np.ones(n, bool)
-        if self._replan.any():
-            self._key, k = jax.random.split(self._key)
-            fresh = self.expert.start(scene, task, jax.random.split(k, n))
-            self._state = fresh if self._state is None else self.expert.restart(
-                self._state, fresh, jnp.asarray(self._replan))
-            self._replan[:] = False
+        self._key, k = jax.random.split(self._key)
+        if self._state is None or self._state.n.shape != (n,):
+            self._state = self.expert.start(scene, task, jax.random.split(k, n))
+        else:
+            # New subtasks, and retries where a plan ran out before its detector fired.
+            fresh = self._replan if self._replan is not None and self._replan.shape == (n,) else np.ones(n, bool)
+            self._state = self.expert.replan(self._state, scene, task, k,
+                                             fresh | np.asarray(self.expert.finished(self._state)))
+        self._replan = np.zeros(n, bool)
         self._key, k = jax.random.split(self._key)
         self._state, a = self.expert.act(self._state, scene, jax.random.split(k, n))
         return np.asarray(a)
