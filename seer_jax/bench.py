@@ -6,7 +6,9 @@ numbers are compared only within one run on one card.
 
   train  the sharded train step (data loading excluded: batches are random arrays already on the devices);
          samples/s, step ms, peak device memory, MFU from the compiled step's counted FLOPs
-  infer  one policy step at B=1 (or a batch), with and without the history cache
+  infer  one policy control step (the jitted pure step `seer_jax.policy` runs) at B=1 or a batch, with the
+         history cache (encodes only the newest frame) or without (re-encodes the K-frame window, as the
+         reference); step ms percentiles, steps/s, peak device memory, compile time, counted FLOPs
   data   windows/s of the data pipeline (see data_pipelines.bench)
 """
 
@@ -77,6 +79,13 @@ def time_steps(fn, steps: int, warmup: int) -> list[float]:
         jax.block_until_ready(fn())
         times.append(time.perf_counter() - t0)
     return times
+
+
+def step_stats(times: list[float], percentiles=(10, 50, 90, 99)) -> dict:
+    """{"step_ms_median", "step_ms_p<q>" ...} of per-step seconds."""
+    out = {"step_ms_median": statistics.median(times) * 1e3}
+    out.update({f"step_ms_p{q}": float(np.percentile(times, q)) * 1e3 for q in percentiles})
+    return out
 
 
 def counted_flops(lowered) -> float | None:
@@ -156,12 +165,65 @@ def bench_train(cfg: Config, batch_size: int, steps: int, warmup: int, frozen_fe
                    "attention_impl": cfg.model.attention_impl, "frozen_features": frozen_features,
                    "mesh": dict(mesh.shape), "full": to_dict(cfg)},
         "steps_timed": steps, "warmup": warmup, "compile_s": compile_s,
-        "step_ms_median": med * 1e3, "step_ms_p10": float(np.percentile(times, 10)) * 1e3,
-        "step_ms_p90": float(np.percentile(times, 90)) * 1e3,
+        **step_stats(times, (10, 90)),
         "samples_per_s": batch_size / med,
         "peak_memory_bytes": peak_memory_bytes(),
         "flops_per_step": flops, "achieved_tflops": achieved, "peak_tflops": peak,
         "mfu": achieved / peak if achieved and peak else None,
+    }
+
+
+def observations(m, num_worlds: int, count: int = 16, seed: int = 0) -> list[dict]:
+    """`count` random observations of `num_worlds` worlds for ModelConfig `m` (numpy): rgb_static and
+    rgb_gripper (N, S, S, 3) uint8, state (N, state_dim) float32. Steps cycle through them."""
+    rng = np.random.default_rng(seed)
+    s = m.image_size
+    return [{"rgb_static": rng.integers(0, 256, (num_worlds, s, s, 3), dtype=np.uint8),
+             "rgb_gripper": rng.integers(0, 256, (num_worlds, s, s, 3), dtype=np.uint8),
+             "state": rng.normal(size=(num_worlds, m.state_dim)).astype(np.float32)} for _ in range(count)]
+
+
+def bench_infer(cfg: Config, batch_size: int, steps: int, warmup: int, cache_history: bool = True,
+                params=None) -> dict:
+    """Time `seer_jax.policy.jitted_step` (one control step of `batch_size` worlds) on device-resident inputs.
+
+    Random-init weights (seed 0) unless `params` are given; random text features; the execution mode of
+    `cfg.eval`. The warm-up is at least K steps, so timed steps run with a full history.
+    """
+    from seer_jax.model.seer import init_params
+    from seer_jax.policy import init_cache, jitted_step, norm_arrays
+
+    m, dev = cfg.model, jax.devices()[0]
+    warmup = max(warmup, m.seq_len)
+    weights = "random init (seed 0)" if params is None else "given"
+    params = jax.device_put(init_params(m, jax.random.key(0)) if params is None else params, dev)
+    norm = jax.device_put(norm_arrays(None), dev)
+    text = np.random.default_rng(1).normal(size=(batch_size, m.text_embed_dim)).astype(np.float32)
+    inputs = [jax.device_put({**obs, "text": text, "reset": np.zeros(batch_size, bool)}, dev)
+              for obs in observations(m, batch_size)]
+    step = jitted_step(m, cache_history, cfg.eval.temporal_ensembling, cfg.eval.ensembling_temp)
+    holder = {"cache": jax.device_put(init_cache(m, batch_size, cache_history), dev), "i": 0}
+    t0 = time.perf_counter()
+    lowered = step.lower(params, norm, holder["cache"], inputs[0])
+    compiled = lowered.compile()
+    compile_s = time.perf_counter() - t0
+
+    def run():
+        out, holder["cache"] = compiled(params, norm, holder["cache"], inputs[holder["i"] % len(inputs)])
+        holder["i"] += 1
+        return out["actions"]
+
+    times = time_steps(run, steps, warmup)
+    return {
+        "kind": "infer", **environment(),
+        "config": {"preset": cfg.name, "batch_size": batch_size, "cache_history": cache_history,
+                   "temporal_ensembling": cfg.eval.temporal_ensembling, "compute_dtype": m.compute_dtype,
+                   "vision_dtype": m.vision_dtype, "attention_impl": m.attention_impl, "history": m.seq_len,
+                   "image_size": m.image_size, "weights": weights,
+                   "full": to_dict(cfg)},
+        "steps_timed": steps, "warmup": warmup, "compile_s": compile_s,
+        **step_stats(times), "steps_per_s": 1.0 / statistics.median(times),
+        "peak_memory_bytes": peak_memory_bytes(), "flops_per_step": counted_flops(lowered),
     }
 
 
@@ -171,7 +233,7 @@ def _resolve(args) -> Config:
     except KeyError as e:
         raise SystemExit(f"seer-jax bench: {e.args[0]}")
     cfg = override(cfg, list(args.override))
-    if args.precision:
+    if getattr(args, "precision", None):
         cfg = replace(cfg, train=replace(cfg.train, precision=args.precision))
     if args.attention:
         cfg = replace(cfg, model=replace(cfg.model, attention_impl=args.attention))
@@ -183,26 +245,36 @@ def _write(result: dict, out: str | None) -> None:
     if out:
         Path(out).parent.mkdir(parents=True, exist_ok=True)
         Path(out).write_text(text)
-    summary = {k: result[k] for k in ("device", "samples_per_s", "step_ms_median", "peak_memory_bytes", "mfu")
-               if k in result}
+    summary = {k: result[k] for k in ("device", "samples_per_s", "steps_per_s", "step_ms_median", "step_ms_p99",
+                                      "peak_memory_bytes", "mfu") if k in result}
     print(json.dumps(summary, default=str))
+
+
+def _check_steps(args) -> None:
+    if args.steps < 20 and not args.allow_few_steps:
+        raise SystemExit(f"seer-jax bench {args.bench}: time at least 20 steps (--steps), or pass --allow-few-steps")
 
 
 def run_train(args) -> int:
     cfg = _resolve(args)
-    if args.steps < 20 and not args.allow_few_steps:
-        raise SystemExit("seer-jax bench train: time at least 20 steps (--steps), or pass --allow-few-steps")
+    _check_steps(args)
     _write(bench_train(cfg, args.batch_size, args.steps, args.warmup, args.frozen_features, args.peak_tflops),
            args.out)
     return 0
 
 
-def _common(p: argparse.ArgumentParser) -> None:
+def run_infer(args) -> int:
+    cfg = _resolve(args)
+    _check_steps(args)
+    _write(bench_infer(cfg, args.batch_size, args.steps, args.warmup, cache_history=not args.no_cache), args.out)
+    return 0
+
+
+def _common(p: argparse.ArgumentParser, batch_size: int) -> None:
     p.add_argument("--preset", default="seer")
-    p.add_argument("--batch-size", type=int, default=16)
+    p.add_argument("--batch-size", type=int, default=batch_size)
     p.add_argument("--steps", type=int, default=20, help="timed steps (median reported; at least 20)")
     p.add_argument("--warmup", type=int, default=3)
-    p.add_argument("--precision", choices=("bf16", "fp32"))
     p.add_argument("--attention", choices=("xla", "cudnn"))
     p.add_argument("--allow-few-steps", action="store_true", help="permit fewer than 20 timed steps (smoke tests)")
     p.add_argument("--out", help="write the JSON result here")
@@ -213,10 +285,16 @@ def register(subparsers, name: str, help_text: str) -> None:
     p = subparsers.add_parser(name, help=help_text, description=__doc__)
     sub = p.add_subparsers(dest="bench", metavar="WHAT", required=True)
     t = sub.add_parser("train", help="train-step throughput, memory and MFU")
-    _common(t)
+    _common(t, batch_size=16)
+    t.add_argument("--precision", choices=("bf16", "fp32"))
     t.add_argument("--frozen-features", action="store_true", help="feed precomputed MAE features (frozen-feature mode)")
     t.add_argument("--peak-tflops", type=float, help="device peak for MFU (default: known cards)")
     t.set_defaults(func=run_train)
+    i = sub.add_parser("infer", help="policy control-step latency (warm-up >= K steps; model.* overrides apply)")
+    _common(i, batch_size=1)
+    i.add_argument("--no-cache", action="store_true",
+                   help="re-encode the whole K-frame window every step (the reference) instead of caching")
+    i.set_defaults(func=run_infer)
     try:
         from data_pipelines.bench import add_parser as add_data_parser
     except ModuleNotFoundError as e:

@@ -5,6 +5,7 @@
 Random-init weights of the preset (default `seer`: K=10, two 224 px views). Measured, each after warm-up
 steps that fill the history and compile:
   jit_*      the pure jitted step on device-resident inputs, timed to `block_until_ready`
+             (`seer_jax.bench.bench_infer`, what `seer-jax bench infer` runs)
   direct_*   `Policy.step` from numpy observations to numpy actions (host transfers included)
   server_*   `PolicyClient.infer` round trips to a `PolicyServer` on 127.0.0.1 (msgpack, websocket, policy);
              server_cached serves a `seer-jax export` (the deployed path), server_uncached a Flax policy
@@ -17,8 +18,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
-import subprocess
 import sys
 import tempfile
 import time
@@ -27,10 +26,11 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from seer_jax.bench import bench_infer, environment, observations, step_stats, time_steps
 from seer_jax.config import get_preset, to_dict
 from seer_jax.export import export_policy
 from seer_jax.model.seer import init_params
-from seer_jax.policy import Policy, init_cache, jitted_step, norm_arrays
+from seer_jax.policy import Policy
 from seer_jax.serve.client import PolicyClient
 from seer_jax.serve.runtime import load_export
 from seer_jax.serve.server import PolicyServer
@@ -38,43 +38,16 @@ from seer_jax.serve.server import PolicyServer
 PROMPT = "open the drawer"
 
 
-def stats(ms: list[float]) -> dict:
-    a = np.asarray(ms)
-    return {"n": int(a.size), "p50_ms": float(np.percentile(a, 50)), "p99_ms": float(np.percentile(a, 99)),
-            "mean_ms": float(a.mean()), "min_ms": float(a.min()), "max_ms": float(a.max())}
-
-
-def timed(fn, warmup: int, steps: int) -> list[float]:
-    for _ in range(warmup):
-        fn()
-    out = []
-    for _ in range(steps):
-        t0 = time.perf_counter()
-        fn()
-        out.append((time.perf_counter() - t0) * 1e3)
-    return out
+def stats(fn, warmup: int, steps: int) -> dict:
+    """`seer_jax.bench.step_stats` of `steps` calls of `fn` after `warmup` calls, with the count."""
+    return {"n": steps, **step_stats(time_steps(fn, steps, warmup))}
 
 
 def versions() -> dict:
-    import flax
-    import jaxlib
     import msgpack
     import websockets
 
-    return {"python": platform.python_version(), "jax": jax.__version__, "jaxlib": jaxlib.__version__,
-            "flax": flax.__version__, "numpy": np.__version__, "websockets": websockets.__version__,
-            "msgpack": ".".join(map(str, msgpack.version))}
-
-
-def git_commit() -> str | None:
-    try:
-        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).parent, capture_output=True,
-                             text=True, timeout=10)
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=Path(__file__).parent,
-                               capture_output=True, text=True, timeout=10).stdout.strip()
-    except (OSError, subprocess.TimeoutExpired):
-        return None
-    return (out.stdout.strip() + ("-dirty" if dirty else "")) or None
+    return {"websockets": websockets.__version__, "msgpack": ".".join(map(str, msgpack.version))}
 
 
 def main(argv=None) -> int:
@@ -93,9 +66,8 @@ def main(argv=None) -> int:
     m = cfg.model
     warmup = m.seq_len + 5  # fills the history, compiles
     dev = jax.devices()[0]
-    report = {"benchmark": "policy_latency", "device": {"platform": dev.platform, "kind": dev.device_kind,
-                                                        "count": jax.device_count()},
-              "versions": versions(), "git_commit": git_commit(), "preset": args.preset, "config": to_dict(cfg),
+    report = {"benchmark": "policy_latency", **environment(), "serving_versions": versions(),
+              "preset": args.preset, "config": to_dict(cfg),
               "batch": 1, "history": m.seq_len, "image_size": m.image_size, "steps": args.steps,
               "server_steps": args.server_steps, "weights": "random init (seed 0)", "results": {},
               "goal": "direct cached p50 <= 3 ms (the PyTorch reference: 29.5 ms on an H200, re-encoding 10 frames)"}
@@ -117,31 +89,19 @@ def main(argv=None) -> int:
     params = jax.device_put(init_params(m, jax.random.key(0)), dev)
     jax.block_until_ready(params)
     table = {PROMPT: np.random.default_rng(0).normal(size=m.text_embed_dim).astype(np.float32)}
-    rng = np.random.default_rng(0)
     s = m.image_size
-    frames = [{"rgb_static": rng.integers(0, 256, (1, s, s, 3), dtype=np.uint8),
-               "rgb_gripper": rng.integers(0, 256, (1, s, s, 3), dtype=np.uint8),
-               "state": rng.normal(size=(1, m.state_dim)).astype(np.float32), "instruction": [PROMPT]}
-              for _ in range(16)]
+    frames = [{**obs, "instruction": [PROMPT]} for obs in observations(m, 1)]
     save("setup", {"init_s": round(time.perf_counter() - t_start, 1)})
 
-    # pure jitted step on device-resident inputs
-    norm = jax.device_put(norm_arrays(None), dev)
+    # the pure jitted step on device-resident inputs (seer_jax.bench: `seer-jax bench infer`)
     for cached in (True, False):
-        if over_budget(f"jit_{'cached' if cached else 'uncached'}"):
+        name = f"jit_{'cached' if cached else 'uncached'}"
+        if over_budget(name):
             continue
-        step = jitted_step(m, cached, False, cfg.eval.ensembling_temp)
-        state = {"cache": jax.device_put(init_cache(m, 1, cached), dev), "i": 0}
-        dev_inputs = [jax.device_put({"rgb_static": f["rgb_static"], "rgb_gripper": f["rgb_gripper"],
-                                      "state": f["state"], "text": table[PROMPT][None],
-                                      "reset": np.zeros(1, bool)}, dev) for f in frames]
-
-        def jit_step():
-            out, state["cache"] = step(params, norm, state["cache"], dev_inputs[state["i"] % len(dev_inputs)])
-            state["i"] += 1
-            jax.block_until_ready(out["actions"])
-
-        save(f"jit_{'cached' if cached else 'uncached'}", stats(timed(jit_step, warmup, args.steps)))
+        r = bench_infer(cfg, 1, args.steps, warmup, cache_history=cached, params=params)
+        save(name, {k: r[k] for k in ("steps_timed", "warmup", "compile_s", "step_ms_median", "step_ms_p10",
+                                      "step_ms_p50", "step_ms_p90", "step_ms_p99", "steps_per_s",
+                                      "peak_memory_bytes", "flops_per_step")})
 
     # the Policy API from numpy to numpy
     for cached in (True, False):
@@ -152,10 +112,10 @@ def main(argv=None) -> int:
                                     image_shapes={"rgb_static": (s, s), "rgb_gripper": (s, s)})
         counter = iter(range(10 ** 9))
         save(f"direct_{'cached' if cached else 'uncached'}",
-             stats(timed(lambda: policy.step(frames[next(counter) % len(frames)]), warmup, args.steps)))
+             stats(lambda: policy.step(frames[next(counter) % len(frames)]), warmup, args.steps))
     c, u = report["results"]["direct_cached"], report["results"]["direct_uncached"]
-    if "p50_ms" in c and "p50_ms" in u:
-        save("direct_speedup_p50", round(u["p50_ms"] / c["p50_ms"], 2))
+    if "step_ms_p50" in c and "step_ms_p50" in u:
+        save("direct_speedup_p50", round(u["step_ms_p50"] / c["step_ms_p50"], 2))
 
     if not args.no_server and not over_budget("server_cached"):
         wire_frames = [{"rgb_static": f["rgb_static"][0], "rgb_gripper": f["rgb_gripper"][0],
@@ -182,8 +142,9 @@ def main(argv=None) -> int:
                             reply = client.infer(wire_frames[next(counter) % len(wire_frames)])
                             infer_ms.append(reply["server_timing"]["infer_ms"])
 
-                        trips = timed(round_trip, warmup, args.server_steps)
-                        result = {"round_trip": stats(trips), "server_infer": stats(infer_ms[warmup:])}
+                        result = {"round_trip": stats(round_trip, warmup, args.server_steps),
+                                  "server_infer": {"n": args.server_steps,
+                                                   **step_stats([t / 1e3 for t in infer_ms[warmup:]])}}
                         if name == "server_cached":
                             result["export_and_load_s"] = round(export_s, 1)
                         save(name, result)
