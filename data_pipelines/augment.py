@@ -20,6 +20,20 @@ import numpy as np
 SHIFT_MODES = ("per_frame", "per_window")
 
 
+def feature_mode_conflict(data_cfg) -> str | None:
+    """Why a DataConfig cannot train in frozen-feature mode (`features_dir`), or None: stored MAE features
+    are fixed, so no pixel augmentation (random shift pads, resized crop, colour jitter) can apply."""
+    d = data_cfg
+    asked = [f"data.{k}={getattr(d, k)}" for k in ("rgb_pad", "gripper_pad", "crop_scale", "color_jitter")
+             if getattr(d, k)]
+    if not d.features_dir or not asked:
+        return None
+    return (f"frozen-feature mode (data.features_dir={d.features_dir}) trains without pixel augmentation: stored "
+            f"MAE features cannot be random-shifted, cropped or colour-jittered, but {', '.join(asked)} ask for "
+            f"it; set data.rgb_pad=0 data.gripper_pad=0 data.crop_scale=0 data.color_jitter=false, or train "
+            f"from pixels (no data.features_dir)")
+
+
 def pad_edge(images: np.ndarray, pad: int) -> np.ndarray:
     """(T, H, W, 3) -> (T, H + 2 pad, W + 2 pad, 3), replicating the edge pixels."""
     if pad == 0:

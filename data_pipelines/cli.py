@@ -1,4 +1,4 @@
-"""`seer-jax data ...`: stats, convert-libero, convert-calvin, inspect, build-sim.
+"""`seer-jax data ...`: stats, convert-libero, convert-calvin, inspect, precompute-features, build-sim.
 
 (`seer-jax bench data` lives in `data_pipelines.bench`.)
 """
@@ -41,6 +41,27 @@ def _inspect(args) -> int:
 
     run(args.path, args.data_dir, args.split, args.image_size, args.window, args.seq_len,
         None if args.episodes == 0 else args.episodes, args.windows, args.sheet, args.json)
+    return 0
+
+
+def _precompute(args) -> int:
+    from dataclasses import replace
+
+    from data_pipelines.errors import DataError
+    from data_pipelines.feature_store import FeatureStoreError
+    from seer_jax.config import get_preset, override
+    from seer_jax.train.precompute import precompute_features
+
+    try:
+        cfg = override(get_preset(args.config), args.overrides)
+    except (KeyError, ValueError) as e:
+        raise SystemExit(f"seer-jax data precompute-features: {e.args[0] if isinstance(e, KeyError) else e}")
+    if args.data:
+        cfg = replace(cfg, data=replace(cfg.data, datasets=tuple(args.data), mixture=None))
+    try:
+        precompute_features(cfg, args.out, args.split or ["train"], args.batch_size, args.dtype, args.overwrite)
+    except (FeatureStoreError, DataError, FileNotFoundError) as e:
+        raise SystemExit(f"seer-jax data precompute-features: {e}")
     return 0
 
 
@@ -118,5 +139,18 @@ def register(subparsers, name: str, help_text: str) -> None:
     p.add_argument("--sheet", default="windows.png", help="contact sheet PNG path ('' = none)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(func=_inspect)
+
+    p = sub.add_parser("precompute-features", help="run the frozen MAE encoder over data sets and store the "
+                       "features for frozen-feature training (data.features_dir)")
+    p.add_argument("--config", required=True, help="the preset the features are for (its model and train.init_from "
+                   "give the encoder)")
+    p.add_argument("overrides", nargs="*", metavar="section.field=value", help="config overrides")
+    p.add_argument("--data", nargs="+", metavar="DIR", help="data sets (sets data.datasets; default: the config's)")
+    p.add_argument("--out", required=True, help="the features directory (train with data.features_dir=OUT)")
+    p.add_argument("--split", action="append", help="split to precompute (repeatable; default train)")
+    p.add_argument("--batch-size", type=int, default=64, help="frames (x 2 views) per encoder call")
+    p.add_argument("--dtype", choices=("float16", "float32"), default="float16", help="stored feature dtype")
+    p.add_argument("--overwrite", action="store_true", help="replace a store computed by another encoder")
+    p.set_defaults(func=_precompute)
 
     _add_build_sim(sub)

@@ -14,8 +14,16 @@ Each yielded batch (this host's share of the global batch, B = batch_size / proc
   action_mask  bool (B, K', A)           false where action t + j lies past the episode end
   instruction  str array (B,)            one of the window's distinct non-empty instructions ("" if none),
                                          or the constant DataConfig.language text
-K' = seq_len - atten_goal, A = action_pred_steps. `metadata` (JSON-able) holds, per dataset, the
-standardize conventions, the normaliser and the stats: save it with checkpoints.
+K' = seq_len - atten_goal, A = action_pred_steps.
+
+Frozen-feature mode (DataConfig.features_dir, see `data_pipelines.source_features`) reads no pixels and
+yields, in place of `frames`:
+  vision_features   float16|32 (B, K, 2, 1 + P, width)  the stored MAE features of the K frames the model reads
+  foresight_frames  uint8 (B, K', 2, S, S, 3)           frames t + n of the supervised steps (the targets)
+It refuses pixel augmentation (`augment.feature_mode_conflict`).
+
+`metadata` (JSON-able) holds, per dataset, the standardize conventions, the normaliser and the stats (and
+in frozen-feature mode the feature store's dtype and encoder fingerprint): save it with checkpoints.
 """
 
 from __future__ import annotations
@@ -66,10 +74,12 @@ class SeerIterator:
         self.process_index, self.process_count = process_index, process_count
         self.window = check_window(config)
         self.size = m.image_size
+        self.seq_len, self.future_steps = m.seq_len, d.future_steps
         self.gripper_width = m.gripper_width
         self.language = d.language
         self.augment = aug.AugmentSpec(pads=(d.rgb_pad, d.gripper_pad), shift_mode=d.shift_mode,
                                        crop_scale=d.crop_scale, color_jitter=d.color_jitter, enabled=augment)
+        self.features = self._feature_layout(sources, d, augment)
         sizes = [s["num_transitions"] if s else len(src) for s, src in zip(stats, sources)]
         self.probs = np.asarray(mixture_probabilities(weights, sizes) if len(sources) > 1 else [1.0])
         self.weights = weights
@@ -87,6 +97,23 @@ class SeerIterator:
         self._thread = None
         self._start()
 
+    @staticmethod
+    def _feature_layout(sources, d, augment: bool) -> tuple | None:
+        """(feature shape, dtype) of frozen-feature mode, or None when reading pixels."""
+        if not d.features_dir:
+            return None
+        conflict = aug.feature_mode_conflict(d) if augment else None
+        if conflict:
+            raise ValueError(conflict)
+        stores = [getattr(src, "store", None) for src in sources]
+        if any(s is None for s in stores):
+            raise ValueError(f"data.features_dir is set but the sources {[s.name for s in sources]} are not feature "
+                             f"sources (frozen-feature mode reads RLDS data sets through make_iterator)")
+        layouts = {(s.feature_shape, s.dtype) for s in stores}
+        if len(layouts) != 1:
+            raise ValueError(f"the feature stores of one run must share shape and dtype; got {sorted(map(str, layouts))}")
+        return layouts.pop()
+
     # ------------------------------------------------------------------------------------ metadata
     @property
     def metadata(self) -> dict:
@@ -94,7 +121,8 @@ class SeerIterator:
         return {
             "datasets": [{"name": src.name, "builder_dir": src.builder_dir, "split": src.split,
                           "weight": float(w), "probability": float(p), "spec": src.spec.metadata(),
-                          "normalization": n.metadata(), "stats": s}
+                          "normalization": n.metadata(), "stats": s,
+                          **({"feature_store": src.store.summary()} if self.features else {})}
                          for src, w, p, n, s in zip(self.sources, self.weights, self.probs, self.normalizers,
                                                     self.stats)],
             "window": {"length": self.window.length, "supervised": self.window.supervised,
@@ -113,23 +141,13 @@ class SeerIterator:
         return [(int(c), *self.pools[c].draw()) for c in choice]
 
     def _fill(self, out: dict, b: int, ds: int, traj, start: int, draw: aug.AugmentDraw, lang_u: float) -> None:
-        L, S, t = self.window.length, self.size, len(traj)
+        L, t = self.window.length, len(traj)
         idx, real = frame_indices(start, t, L)
         out["frame_mask"][b] = real
-        frames = out["frames"][b]
-        for v, images in enumerate((traj.primary, traj.wrist)):
-            if images is None:
-                frames[:, v] = 0
-                continue
-            for i in range(L):
-                oy, ox = draw.offsets[b, i, v]
-                frames[i, v] = images[idx[i], oy:oy + S, ox:ox + S]
-        if draw.crop_boxes is not None:
-            flat = frames.reshape(-1, S, S, 3)
-            flat[:] = aug.resized_crop(flat, draw.crop_boxes[b].reshape(-1, 4))
-        if draw.jitter is not None:
-            flat = frames.reshape(-1, S, S, 3)
-            flat[:] = aug.jitter_colors(flat, draw.jitter[b].reshape(-1, 4))
+        if self.features:
+            self._fill_features(out, b, traj, idx)
+        else:
+            self._fill_frames(out["frames"][b], b, traj, idx, draw)
         state = traj.state[idx]
         if self.gripper_width:
             if traj.fingers is None:
@@ -147,14 +165,44 @@ class SeerIterator:
         else:
             out["instruction"][b] = self.language
 
+    def _fill_frames(self, frames, b: int, traj, idx, draw: aug.AugmentDraw) -> None:
+        S = self.size
+        for v, images in enumerate((traj.primary, traj.wrist)):
+            if images is None:
+                frames[:, v] = 0
+                continue
+            for i in range(len(idx)):
+                oy, ox = draw.offsets[b, i, v]
+                frames[i, v] = images[idx[i], oy:oy + S, ox:ox + S]
+        if draw.crop_boxes is not None:
+            flat = frames.reshape(-1, S, S, 3)
+            flat[:] = aug.resized_crop(flat, draw.crop_boxes[b].reshape(-1, 4))
+        if draw.jitter is not None:
+            flat = frames.reshape(-1, S, S, 3)
+            flat[:] = aug.jitter_colors(flat, draw.jitter[b].reshape(-1, 4))
+
+    def _fill_features(self, out: dict, b: int, traj, idx) -> None:
+        if traj.vision_features is None:
+            raise traj.error("vision_features", "frozen-feature mode needs stored features (a FeatureSource)")
+        out["vision_features"][b] = traj.vision_features[idx[:self.seq_len]]
+        targets = idx[self.future_steps:self.future_steps + self.window.supervised]
+        out["foresight_frames"][b, :, 0] = traj.primary[targets]
+        out["foresight_frames"][b, :, 1] = traj.wrist[targets]
+
     def _build(self) -> dict:
         B, L, S, w = self.batch_size, self.window.length, self.size, self.window
         windows = self._draw_windows()
         rng = np.random.default_rng([self.seed, self.process_index, self._batch_index, 3])
         draw = aug.draw(rng, self.augment, B, L)
         lang_u = rng.random(B)
+        if self.features:
+            shape, dtype = self.features
+            images = {"vision_features": np.empty((B, self.seq_len, *shape), dtype),
+                      "foresight_frames": np.empty((B, w.supervised, 2, S, S, 3), np.uint8)}
+        else:
+            images = {"frames": np.empty((B, L, 2, S, S, 3), np.uint8)}
         out = {
-            "frames": np.empty((B, L, 2, S, S, 3), np.uint8),
+            **images,
             "frame_mask": np.empty((B, L), bool),
             "state": np.empty((B, L, 8 if self.gripper_width else 7), np.float32),
             "actions": np.empty((B, w.supervised, w.chunk, 7), np.float32),
@@ -262,7 +310,8 @@ class SeerIterator:
 
 
 # ---------------------------------------------------------------------------------------- entry points
-def _entries(config) -> list[tuple[str, float]]:
+def dataset_entries(config) -> list[tuple[str, float]]:
+    """(dataset entry, mixture weight) pairs of a config's data.datasets or data.mixture."""
     d = config.data
     if d.mixture and d.datasets:
         raise ValueError("set either data.mixture or data.datasets, not both")
@@ -334,10 +383,15 @@ def make_iterator(config, split: str = "train", batch_size: int | None = None, p
 
     d = config.data
     pi, pc = _process(process_index, process_count)
-    entries = _entries(config)
+    entries = dataset_entries(config)
+    features = d.features_dir is not None  # frozen-feature mode: no pixels decoded
     sources = [TfdsSource(name, d.data_dir, split, config.model.image_size, (d.rgb_pad, d.gripper_pad),
                           num_workers=num_workers, num_parallel_reads=d.num_parallel_reads, skip_bad=d.skip_bad,
-                          process_index=pi, process_count=pc) for name, _ in entries]
+                          process_index=pi, process_count=pc, images=not features) for name, _ in entries]
+    if features:
+        from data_pipelines.source_features import FeatureSource
+
+        sources = [FeatureSource(src, d.features_dir, config.model) for src in sources]
     if stats is not None and len(stats) != len(sources):
         raise ValueError(f"{len(stats)} stats dicts for {len(sources)} datasets")
     required = needs_stats(config, len(sources))

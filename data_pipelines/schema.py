@@ -11,6 +11,9 @@
   dataset, episode               names for error messages and reports
   pads      (int, int)           edge padding already applied to (primary, wrist) by the reader, so the
                                  stored images are (T, S + 2 pad, S + 2 pad, 3); (0, 0) in the schema proper
+  vision_features (T, 2, 1 + P, width) float  frozen-feature mode only (`data_pipelines.source_features`): the
+                                 stored MAE features of both views; primary and wrist then hold the stored
+                                 frames at model size (the foresight targets), unpadded
 """
 
 from __future__ import annotations
@@ -34,6 +37,7 @@ class Trajectory:
     step: np.ndarray
     fingers: np.ndarray | None = None
     pads: tuple[int, int] = (0, 0)
+    vision_features: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.state.shape[0])
@@ -69,6 +73,11 @@ def validate(traj: Trajectory) -> Trajectory:
                                      f"{traj.language.dtype} {traj.language.shape}")
     if traj.fingers is not None:
         _expect(traj, "fingers", traj.fingers, (t, 2), np.float32)
+    if traj.vision_features is not None:
+        f = traj.vision_features
+        if f.ndim != 4 or f.shape[:2] != (t, 2) or f.dtype.kind != "f":
+            raise traj.error("vision_features", f"expected float ({t}, 2, 1 + P, width) features, got {f.dtype} "
+                                                f"{f.shape}")
     for key in ("state", "action", "fingers"):
         arr = getattr(traj, key)
         if arr is not None and not np.isfinite(arr).all():

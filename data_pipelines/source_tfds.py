@@ -118,6 +118,11 @@ class EpisodeIndex:
     def __len__(self) -> int:
         return len(self.offsets)
 
+    def key(self, pos: int) -> str:
+        """A name of episode `pos` that does not depend on how the split is sliced: its shard file's name and
+        the byte offset of its record ("<shard>@<offset>"); feature stores are keyed by it."""
+        return f"{os.path.basename(self.files[self.file_idx[pos]])}@{int(self.offsets[pos])}"
+
     def read_bytes(self, pos: int) -> bytes:
         with tf.io.gfile.GFile(self.files[self.file_idx[pos]], "rb") as f:
             f.seek(int(self.offsets[pos]))

@@ -102,7 +102,11 @@ def counted_flops(lowered) -> float | None:
 
 
 def random_batch(cfg: Config, batch_size: int, frozen_features: bool, sharding) -> dict:
-    """A train-step batch (accum 1) of random data, placed on the devices."""
+    """A train-step batch (accum 1) of random data, placed on the devices: pixels, or (frozen features) what
+    a feature store gives: float16 MAE features of the K frames and the foresight frames, no pixels."""
+    from seer_jax.losses import FORESIGHT_KEY
+    from seer_jax.train.step import FEATURE_KEY
+
     m = cfg.model
     window = max(cfg.data.window, m.supervised_steps + cfg.data.future_steps, m.seq_len)
     kp, a = m.supervised_steps, m.action_pred_steps
@@ -111,9 +115,10 @@ def random_batch(cfg: Config, batch_size: int, frozen_features: bool, sharding) 
     b = (1, batch_size)
 
     def make():
+        frames = kp if frozen_features else window
         batch = {
-            "frames": jax.random.randint(ks[0], (*b, window, 2, m.image_size, m.image_size, 3), 0, 256, jnp.int32
-                                         ).astype(jnp.uint8),
+            FORESIGHT_KEY if frozen_features else "frames": jax.random.randint(
+                ks[0], (*b, frames, 2, m.image_size, m.image_size, 3), 0, 256, jnp.int32).astype(jnp.uint8),
             "frame_mask": jnp.ones((*b, window), bool),
             "state": jax.random.normal(ks[1], (*b, window, m.state_dim)),
             "actions": jnp.concatenate([jax.random.uniform(ks[2], (*b, kp, a, 6), minval=-1, maxval=1),
@@ -122,8 +127,8 @@ def random_batch(cfg: Config, batch_size: int, frozen_features: bool, sharding) 
             "text_tokens": jnp.zeros((*b, m.text_context), jnp.int32).at[..., 0].set(49406).at[..., 1].set(49407),
         }
         if frozen_features:
-            batch["vision_features"] = jax.random.normal(
-                ks[4], (*b, m.seq_len, 2, 1 + m.num_patches, m.vit_width), jnp.bfloat16)
+            batch[FEATURE_KEY] = jax.random.normal(
+                ks[4], (*b, m.seq_len, 2, 1 + m.num_patches, m.vit_width), jnp.float16)
         return batch
 
     return jax.jit(make, out_shardings=sharding)()

@@ -121,6 +121,10 @@ class DataConfig:
     pad_mask: bool = True  # mask window steps past the episode end (off reproduces the reference)
     language: str = "instruction"  # "instruction", or a constant text such as "no lang"
     skip_bad: bool = False  # skip bad episodes (counted, reported) instead of stopping
+    # Frozen-feature mode: read precomputed MAE features and foresight frames from this directory
+    # (`seer-jax data precompute-features`) instead of decoding pixels; no pixel augmentation.
+    features_dir: str | None = None
+    features_check_encoder: bool = True  # refuse a store computed by another encoder (config or weights)
     shuffle_buffer: int = 10_000
     num_parallel_reads: int = 8
     seed: int = 42

@@ -91,7 +91,8 @@ def foresight_figure(ckpt_dir: Path, cfg, out: Path) -> Path:
     images, state = model_inputs(batch, m)
     tokens = load_tokenizer()(list(batch["instruction"]))
     out_ = jax.jit(Seer(m).apply)({"params": loaded["params"]}, images, state, text_tokens=tokens)
-    rows = [foresight_panel(np.asarray(out_["foresight"]), batch["frames"], cfg, sample=i, t=0) for i in range(2)]
+    targets = batch["frames"][:, cfg.data.future_steps:]
+    rows = [foresight_panel(np.asarray(out_["foresight"]), targets, cfg, batch["frames"], sample=i) for i in range(2)]
     Image.fromarray(np.concatenate(rows, axis=0)).save(out)
     return out
 

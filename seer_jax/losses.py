@@ -5,7 +5,8 @@
   foresight MSE against norm-pix targets (per-patch mean and unbiased variance + 1e-6) of frame t + n,
             mean of the two views; weight `image_weight` (reference 0.1, paper 0.5)
 Only the first K' = K - atten_goal timesteps are supervised. Masks mark real (not padded) targets; with
-all-true masks every loss equals the reference's plain mean.
+all-true masks every loss equals the reference's plain mean. The foresight targets are the window's
+frames[:, n:n+K'], or, in a frozen-feature batch (no pixels for the model), its FORESIGHT_KEY frames.
 """
 
 from __future__ import annotations
@@ -15,6 +16,9 @@ import jax.numpy as jnp
 
 from seer_jax.config import ModelConfig, TrainConfig
 from seer_jax.model.seer import clip_normalize
+
+# Frozen-feature batches: uint8 (B, K', 2, S, S, 3) frames t + n of the supervised steps, the foresight targets.
+FORESIGHT_KEY = "foresight_frames"
 
 
 def patchify(images: jax.Array, patch_size: int) -> jax.Array:
@@ -69,6 +73,18 @@ def model_inputs(batch: dict, cfg: ModelConfig) -> tuple[jax.Array, jax.Array]:
     return clip_normalize(batch["frames"][:, :k]), batch["state"][:, :k]
 
 
+def foresight_frames(batch: dict, supervised: int, future_steps: int) -> jax.Array:
+    """The uint8 foresight targets (B, K', 2, H, W, 3): frames t + n of the K' supervised steps."""
+    if FORESIGHT_KEY in batch:
+        return batch[FORESIGHT_KEY]
+    kp, n = supervised, future_steps
+    frames = batch["frames"][:, n:n + kp]
+    if frames.shape[1] != kp:
+        raise ValueError(f"the window holds {batch['frames'].shape[1]} frames; foresight needs {kp + n} "
+                         f"(K' = {kp} supervised steps + n = {n})")
+    return frames
+
+
 def seer_loss(outputs: dict, batch: dict, cfg: ModelConfig, tcfg: TrainConfig, future_steps: int,
               pad_mask: bool = True) -> tuple[jax.Array, dict]:
     """Total loss and its terms for Seer `outputs` on a pipeline `batch` (see data_pipelines' batch schema).
@@ -78,11 +94,8 @@ def seer_loss(outputs: dict, batch: dict, cfg: ModelConfig, tcfg: TrainConfig, f
     kp, n = cfg.supervised_steps, future_steps
     actions = batch["actions"][:, :kp].astype(jnp.float32)
     action_mask = batch["action_mask"][:, :kp]
-    target_images = clip_normalize(batch["frames"][:, n:n + kp])
+    target_images = clip_normalize(foresight_frames(batch, kp, n))
     image_mask = batch["frame_mask"][:, n:n + kp]
-    if target_images.shape[1] != kp:
-        raise ValueError(f"the window holds {batch['frames'].shape[1]} frames; foresight needs {kp + n} "
-                         f"(K' = {kp} supervised steps + n = {n})")
     if not pad_mask:
         action_mask, image_mask = jnp.ones_like(action_mask), jnp.ones_like(image_mask)
     terms = {

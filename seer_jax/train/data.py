@@ -17,6 +17,12 @@ from seer_jax import parallel
 from seer_jax.config import Config
 
 SCHEMA_KEYS = ("frames", "frame_mask", "state", "actions", "action_mask", "instruction")
+# Frozen-feature batches (data.features_dir) carry stored MAE features and the foresight targets, no "frames".
+FEATURE_SCHEMA_KEYS = ("vision_features", "foresight_frames") + SCHEMA_KEYS[1:]
+
+
+def schema_keys(batch: dict) -> tuple[str, ...]:
+    return FEATURE_SCHEMA_KEYS if "vision_features" in batch else SCHEMA_KEYS
 
 
 def per_host_batch_size(cfg: Config) -> int:
@@ -30,25 +36,34 @@ def per_host_batch_size(cfg: Config) -> int:
 def check_batch(batch: dict, cfg: Config, batch_size: int) -> None:
     """Raise a ValueError naming the key when a per-host batch does not match the schema."""
     m = cfg.model
-    missing = [k for k in SCHEMA_KEYS if k not in batch]
+    keys = schema_keys(batch)
+    missing = [k for k in keys if k not in batch]
     if missing:
         raise ValueError(f"the data source's batch lacks {missing}; it has {sorted(batch)}")
-    frames = batch["frames"]
-    L = frames.shape[1] if frames.ndim == 6 else None
+    mask = np.asarray(batch["frame_mask"])
+    L = mask.shape[1] if mask.ndim == 2 else None
     need = max(m.seq_len, m.supervised_steps + cfg.data.future_steps)
+    s, kp = m.image_size, m.supervised_steps
     expect = {
-        "frames": ((batch_size, L, 2, m.image_size, m.image_size, 3), np.uint8),
         "frame_mask": ((batch_size, L), np.bool_),
         "state": ((batch_size, L, m.state_dim), np.float32),
-        "actions": ((batch_size, m.supervised_steps, m.action_pred_steps, 7), np.float32),
-        "action_mask": ((batch_size, m.supervised_steps, m.action_pred_steps), np.bool_),
+        "actions": ((batch_size, kp, m.action_pred_steps, 7), np.float32),
+        "action_mask": ((batch_size, kp, m.action_pred_steps), np.bool_),
     }
+    if keys is FEATURE_SCHEMA_KEYS:
+        feats = np.asarray(batch["vision_features"])
+        want = (batch_size, m.seq_len, 2, 1 + m.num_patches, m.vit_width)
+        if feats.shape != want or feats.dtype.kind != "f":
+            raise ValueError(f"batch['vision_features'] is {feats.dtype} {feats.shape}; expected float {want}")
+        expect["foresight_frames"] = ((batch_size, kp, 2, s, s, 3), np.uint8)
+    else:
+        expect["frames"] = ((batch_size, L, 2, s, s, 3), np.uint8)
     for key, (shape, dtype) in expect.items():
         arr = np.asarray(batch[key])
         if arr.shape != shape or arr.dtype != dtype:
             raise ValueError(f"batch[{key!r}] is {arr.dtype} {arr.shape}; expected {np.dtype(dtype)} {shape}")
     if L < need:
-        raise ValueError(f"batch['frames'] holds {L} frames per window; the model needs {need} "
+        raise ValueError(f"the batch's windows hold {L} frames; the model needs {need} "
                          f"(max(K={m.seq_len}, K'={m.supervised_steps} + n={cfg.data.future_steps})): "
                          f"set data.window >= {need}")
     if np.shape(batch["instruction"]) != (batch_size,):
@@ -73,7 +88,7 @@ class GlobalBatches:
         """The next per-host batch, checked, with `text_tokens` in place of `instruction`."""
         batch = next(self.source)
         check_batch(batch, self.cfg, self.batch_size)
-        out = {k: np.asarray(batch[k]) for k in SCHEMA_KEYS if k != "instruction"}
+        out = {k: np.asarray(batch[k]) for k in schema_keys(batch) if k != "instruction"}
         out["text_tokens"] = self.tokenize(batch["instruction"])
         return out
 

@@ -89,6 +89,14 @@ def check_config(cfg: Config) -> None:
     for name in ("log_every", "checkpoint_every"):
         if getattr(t, name) < 1:
             problems.append(f"train.{name} must be >= 1")
+    if d.features_dir:
+        from data_pipelines.augment import feature_mode_conflict
+
+        conflict = feature_mode_conflict(d)
+        if conflict:
+            problems.append(conflict)
+        if tuple(d.datasets) == ("synthetic",):
+            problems.append("data.features_dir reads stored features of RLDS data sets; --data synthetic has none")
     if problems:
         raise TrainError("the config cannot train:\n  " + "\n  ".join(problems))
 
@@ -134,6 +142,24 @@ def open_source(cfg: Config, split: str, batch_size: int, process_index: int, pr
         raise TrainError(f"the data pipelines cannot be imported ({e}); install seer-jax[data]") from e
     return make_iterator(cfg, split=split, batch_size=batch_size * process_count, process_index=process_index,
                          process_count=process_count, seed=seed, stats=stats)
+
+
+def check_feature_encoder(source, state, cfg: Config) -> None:
+    """Stop when a frozen-feature source's stores were computed by another encoder than the state's MAE
+    (config or weights), unless data.features_check_encoder is false."""
+    if not cfg.data.features_dir or not cfg.data.features_check_encoder:
+        return
+    from jax.experimental import multihost_utils
+
+    from data_pipelines.feature_store import FeatureStoreError, encoder_fingerprint
+
+    weights = multihost_utils.process_allgather(state.frozen["vision_encoder"], tiled=True)
+    fingerprint = encoder_fingerprint(weights)
+    for src in source.sources:
+        try:
+            src.store.check_encoder(cfg.model, fingerprint)
+        except FeatureStoreError as e:
+            raise TrainError(str(e)) from None
 
 
 def _data_metadata(source):
@@ -217,6 +243,7 @@ def train(cfg: Config, out_dir: str | Path, *, resume: bool = False, stop_at: in
 
     result = {"step": start, "train": None, "val": None}
     try:
+        check_feature_encoder(source, state, cfg)
         for step in range(start, stop):
             state, metrics = train_step(state, next(batches))
             done = step + 1
@@ -257,8 +284,9 @@ def validate(state, val: GlobalBatches, val_start, eval_step, predict, num_batch
             sums[k] = sums.get(k, 0.0) + float(v)
     record = logger.scalars(step, "val", {k: v / num_batches for k, v in sums.items()})
     if cfg.train.loss_image:
-        foresight, frames = jax.device_get(predict(state, first))
-        logger.image(step, "foresight/input_target_predicted", foresight_panel(foresight[None], frames[None], cfg))
+        panel = {k: v[None] for k, v in jax.device_get(predict(state, first)).items()}
+        logger.image(step, "foresight/input_target_predicted",
+                     foresight_panel(panel["foresight"], panel["targets"], cfg, panel.get("inputs")))
     return record
 
 

@@ -41,13 +41,16 @@ def denormalise_prediction(pred: np.ndarray, target_frame: np.ndarray, patch_siz
     return _to_uint8(unpatchify(np.asarray(pred, np.float32) * std + mean, patch_size, size))
 
 
-def foresight_panel(foresight: np.ndarray, frames: np.ndarray, cfg: Config, sample: int = 0, t: int = 0) -> np.ndarray:
-    """foresight (B, K, 2, P, p*p*3), frames (B, L, 2, H, W, 3) uint8 -> (2H, 3W, 3) uint8:
-    rows primary and wrist view; columns frame t, target frame t+n, predicted frame t+n."""
-    n, p = cfg.data.future_steps, cfg.model.patch_size
+def foresight_panel(foresight: np.ndarray, targets: np.ndarray, cfg: Config, inputs: np.ndarray | None = None,
+                    sample: int = 0, t: int = 0) -> np.ndarray:
+    """foresight (B, K, 2, P, p*p*3), targets (B, K', 2, H, W, 3) uint8 frames t+n, inputs (B, >=K, 2, H, W, 3)
+    uint8 frames t or None (frozen-feature batches carry no input pixels: that column is black)
+    -> (2H, 3W, 3) uint8: rows primary and wrist view; columns frame t, target frame t+n, predicted frame t+n."""
+    p = cfg.model.patch_size
     rows = []
     for view in range(2):
-        target = frames[sample, t + n, view]
+        target = targets[sample, t, view]
         pred = denormalise_prediction(foresight[sample, t, view], target, p)
-        rows.append(np.concatenate([frames[sample, t, view], target, pred], axis=1))
+        shown = inputs[sample, t, view] if inputs is not None else np.zeros_like(target)
+        rows.append(np.concatenate([shown, target, pred], axis=1))
     return np.concatenate(rows, axis=0)

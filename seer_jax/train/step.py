@@ -22,7 +22,7 @@ from jax.sharding import NamedSharding, PartitionSpec as P
 
 from seer_jax import parallel
 from seer_jax.config import Config
-from seer_jax.losses import model_inputs, seer_loss
+from seer_jax.losses import FORESIGHT_KEY, foresight_frames, model_inputs, seer_loss
 from seer_jax.model.attention_mask import mask_for
 from seer_jax.model.seer import Seer
 from seer_jax.train.optimizer import lr_schedule
@@ -32,21 +32,27 @@ def global_norm(tree) -> jax.Array:
     return jnp.sqrt(sum(jnp.sum(jnp.square(x.astype(jnp.float32))) for x in jax.tree.leaves(tree)))
 
 
-MODEL_KEYS = ("frames", "frame_mask", "state", "actions", "action_mask", "text_tokens")
-# Frozen-feature mode: precomputed MAE features (B, K, 2, 1 + P, width) replace the encoder's forward pass;
-# "frames" still supply the foresight targets.
+MODEL_KEYS = ("frame_mask", "state", "actions", "action_mask", "text_tokens")
+# Frozen-feature mode: precomputed MAE features (B, K, 2, 1 + P, width) replace the encoder's forward pass,
+# and the foresight targets come from FORESIGHT_KEY (data_pipelines' feature batches) or, when the batch
+# also holds pixels, from "frames".
 FEATURE_KEY = "vision_features"
+IMAGE_KEYS = ("frames", FEATURE_KEY, FORESIGHT_KEY)
 
 
 def model_keys(batch) -> tuple[str, ...]:
-    return MODEL_KEYS + ((FEATURE_KEY,) if FEATURE_KEY in batch else ())
+    """The batch keys a step reads: pixels ("frames"), or features with their foresight targets."""
+    if "frames" not in batch and not (FEATURE_KEY in batch and FORESIGHT_KEY in batch):
+        raise ValueError(f"a batch needs 'frames', or {FEATURE_KEY!r} and {FORESIGHT_KEY!r}; it has {sorted(batch)}")
+    return MODEL_KEYS + tuple(k for k in IMAGE_KEYS if k in batch)
 
 
 def _forward(model: Seer, params, micro, mask, train: bool, key, foresight: bool):
-    images, state = model_inputs(micro, model.cfg)
     feats = micro.get(FEATURE_KEY)
-    if feats is not None:
-        images = None
+    if feats is None:
+        images, state = model_inputs(micro, model.cfg)
+    else:
+        images, state = None, micro["state"][:, :model.cfg.seq_len]
     rngs = {"dropout": key} if train else {}
     return model.apply({"params": params}, images, state, vision_features=feats, text_tokens=micro["text_tokens"],
                        mask=mask,
@@ -90,7 +96,7 @@ def make_train_step(cfg: Config, mesh, optimizer: optax.GradientTransformation, 
         return jax.tree.map(lambda g: g * scale, tree)
 
     def step(state: TrainState, batch: dict):
-        accum = batch["frames"].shape[0]
+        accum = batch["actions"].shape[0]
         step_key = jax.random.fold_in(jax.random.wrap_key_data(state.rng), state.step)
 
         def micro_step(carry, xs):
@@ -130,14 +136,19 @@ def make_eval_step(cfg: Config, mesh, shardings: TrainState):
 
 
 def make_predict(cfg: Config, mesh, shardings: TrainState):
-    """jit(predict)(state, batch) -> (foresight, frames) of the first sample of an (accum, micro, ...) batch,
-    deterministic, replicated so that every process can read them."""
+    """jit(predict)(state, batch) -> {"foresight" (K, 2, P, 3p^2), "targets" (K', 2, S, S, 3) uint8 frames
+    t + n, and with pixels "inputs" (L, 2, S, S, 3) the window's frames} of the first sample of an
+    (accum, micro, ...) batch, deterministic, replicated so that every process can read them."""
     model = Seer(training_model_config(cfg))
     mask = mask_for(model.cfg, cfg.train.phase, False)
 
     def predict(state: TrainState, batch: dict):
         micro = {k: batch[k][0] for k in model_keys(batch)}
         out = _forward(model, state.full_params(), micro, mask, False, None, True)
-        return out["foresight"][0], micro["frames"][0]
+        panel = {"foresight": out["foresight"][0],
+                 "targets": foresight_frames(micro, model.cfg.supervised_steps, cfg.data.future_steps)[0]}
+        if "frames" in micro:
+            panel["inputs"] = micro["frames"][0]
+        return panel
 
     return jax.jit(predict, in_shardings=(shardings, batch_shardings(mesh)), out_shardings=parallel.replicated(mesh))

@@ -25,10 +25,13 @@ def test_a_perfect_prediction_shows_the_target_frame():
     cfg = get_preset("tiny")
     frames = rng.integers(0, 256, (1, 7, 2, 32, 32, 3), dtype=np.uint8)
     fs = np.zeros((1, 4, 2, 16, 192), np.float32)
-    panel = foresight_panel(fs, frames, cfg)
+    panel = foresight_panel(fs, frames[:, cfg.data.future_steps:], cfg, frames)
     assert panel.shape == (64, 96, 3) and panel.dtype == np.uint8
     np.testing.assert_array_equal(panel[32:, :32], frames[0, 0, 1])  # wrist view, frame t
     np.testing.assert_array_equal(panel[:32, 32:64], frames[0, 3, 0])  # primary view, target t + n
+    no_inputs = foresight_panel(fs, frames[:, cfg.data.future_steps:], cfg)  # a frozen-feature batch
+    assert not no_inputs[:, :32].any()
+    np.testing.assert_array_equal(no_inputs[:, 32:], panel[:, 32:])
 
 
 def test_train_command_reports_config_errors(tmp_path, capsys):
