@@ -22,6 +22,12 @@ import numpy as np
 from seer_jax.config import get_preset, override, to_dict
 
 
+# The demo's task set: the articulated objects (drawer, sliding door, switch, button), 8 of the 33 tasks,
+# so that a CPU-sized model trained for minutes sees each task often; `--tasks all` uses all 33.
+DEMO_TASKS = ("open_drawer", "close_drawer", "move_slider_left", "move_slider_right", "turn_on_lightbulb",
+              "turn_off_lightbulb", "turn_on_led", "turn_off_led")
+
+
 def _stage(name: str, timings: dict):
     class _T:
         def __enter__(self):
@@ -104,7 +110,7 @@ def write_report(out: Path, summary: dict) -> Path:
         f"Machine: {summary['device']} ({summary['num_devices']} device(s)); jax {summary['jax']}; "
         f"commit {summary['commit']}. Wall time per stage (s): {summary['timings']}.", "",
         "## Data", "",
-        f"Expert demonstrations on variants {', '.join(summary['data']['variants'])}, "
+        f"Tasks: {summary['tasks']}. Expert demonstrations on variants {', '.join(summary['data']['variants'])}, "
         f"{summary['data']['image_size']} px: {json.dumps(summary['data'].get('demos', {}))}.", "",
         "## Training", "",
         f"Preset `small` ({summary['params']['trainable']:,} trainable parameters), {summary['train']['step']} steps "
@@ -117,11 +123,12 @@ def write_report(out: Path, summary: dict) -> Path:
         f"## Chained evaluation on variant D ({ev['seer']['num_chains']} chains, CALVIN protocol)", "",
         "| policy | Avg. Len (95 % CI) | 1 | 2 | 3 | 4 | 5 |", "|---|---|---|---|---|---|---|",
     ]
-    for name in ("expert", "seer", "noop"):
+    for name, label in (("expert", "expert"), ("seer", "seer"), ("noop", "noop"),
+                        ("seer_seen", f"seer, same chains on training variant {ev['seer_seen']['variant']}")):
         m = ev[name]
         lo, hi = m["avg_len_ci95"]
         s = m["success_at_length"]
-        lines.append(f"| {name} | {m['avg_len']:.2f} ({lo:.2f}-{hi:.2f}) | " + " | ".join(f"{x:.2f}" for x in s.values()) + " |")
+        lines.append(f"| {label} | {m['avg_len']:.2f} ({lo:.2f}-{hi:.2f}) | " + " | ".join(f"{x:.2f}" for x in s.values()) + " |")
     lines += ["", "Per-task success of the trained model (first-subtask attempts included):", "",
               "![per-task](eval_seer/chains.png)", ""]
     if ev["seer"].get("gifs"):
@@ -151,10 +158,11 @@ def run(args: argparse.Namespace) -> int:
         raise SystemExit(f"seer-jax demo: {out} is not empty; pass --overwrite or choose another --out")
     out.mkdir(parents=True, exist_ok=True)
     timings: dict = {}
+    tasks = None if args.tasks == "all" else args.tasks.split(",")
     with _stage("1/4 build the playtable data set", timings):
         data = build_dataset(out / "data", variants=tuple(args.variants.split(",")),
                              episodes_per_task=args.episodes_per_task, image_size=args.image_size, seed=args.seed,
-                             num_envs=args.num_envs, overwrite=True)
+                             num_envs=args.num_envs, tasks=tasks, overwrite=True)
     cfg = demo_config(data["demos_dir"], args.steps, args.batch_size, list(args.override))
     cfg = replace(cfg, model=replace(cfg.model, image_size=args.image_size))
     with _stage("2/4 train Seer (preset small)", timings):
@@ -168,18 +176,23 @@ def run(args: argparse.Namespace) -> int:
         n = min(args.num_envs, args.chains)
         policy = Policy.from_checkpoint(ckpt, num_worlds=n)
         common = dict(variant="D", num_chains=args.chains, num_envs=n, max_steps=args.max_steps, seed=args.seed,
-                      image_size=args.image_size, env=env)
+                      image_size=args.image_size, env=env, tasks=tasks)
         ev["seer"] = evaluate_chains(policy, out_dir=out / "eval_seer", num_gifs=1, **common)
+        seen = args.variants.split(",")[0]  # the same chains in a training scene: what generalising to D costs
+        ev["seer_seen"] = evaluate_chains(policy, out_dir=out / f"eval_seer_{seen}",
+                                          **{**common, "variant": seen, "env": get_env(seen)})
         ev["expert"] = evaluate_chains(make_policy("expert", env, seed=args.seed), out_dir=out / "eval_expert",
                                        **common)
         ev["noop"] = evaluate_chains(make_policy("noop", env), out_dir=out / "eval_noop", **common)
     with _stage("4/4 write the report", timings):
-        summary = {**environment(), "timings": timings, "data": data, "config": to_dict(cfg),
+        summary = {**environment(), "timings": timings, "tasks": "all 33" if tasks is None else ", ".join(tasks),
+                   "data": data, "config": to_dict(cfg),
                    "params": parameter_report(cfg.model), "train": result, "eval": ev}
         (out / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
         report = write_report(out, summary)
     print(f"\nAvg. Len on variant D: seer {ev['seer']['avg_len']:.2f}, expert {ev['expert']['avg_len']:.2f}, "
-          f"noop {ev['noop']['avg_len']:.2f}   report: {report}   ({jax.devices()[0].platform})")
+          f"noop {ev['noop']['avg_len']:.2f}; seer on training variant {ev['seer_seen']['variant']}: "
+          f"{ev['seer_seen']['avg_len']:.2f}   report: {report}   ({jax.devices()[0].platform})")
     return 0
 
 
@@ -189,7 +202,10 @@ def register(subparsers, name: str, help_text: str) -> None:
     p.add_argument("--out", default="demo_out", help="output directory (default ./demo_out)")
     p.add_argument("--overwrite", action="store_true", help="write into a non-empty --out")
     p.add_argument("--variants", default="A,B,C", help="training scene variants")
-    p.add_argument("--episodes-per-task", type=int, default=6)
+    p.add_argument("--tasks", default=",".join(DEMO_TASKS),
+                   help="tasks of the demonstrations and the evaluation chains (comma-separated, or 'all'; "
+                        "default: the 8 drawer, door, switch and button tasks)")
+    p.add_argument("--episodes-per-task", type=int, default=8, help="per task and variant")
     p.add_argument("--image-size", type=int, default=64)
     p.add_argument("--num-envs", type=int, default=16, help="worlds simulated together (data and eval)")
     p.add_argument("--steps", type=int, default=400, help="training steps")

@@ -8,6 +8,8 @@ samples chains the same way: every task of a chain is valid in the state the pre
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
 from seer_jax.envs import env as E
@@ -131,13 +133,16 @@ def encode(s: State) -> np.ndarray:
         int(s["drawer"] == "open"), int(s["slider"] == "right"), s["lightbulb"], s["led"], partner], np.int32)
 
 
-def sample_chain(rng: np.random.Generator, length: int = 5, max_tries: int = 1000) -> tuple[State, list[str]]:
-    """A random initial state and `length` distinct tasks, each valid where the previous ones leave the scene."""
+def sample_chain(rng: np.random.Generator, length: int = 5, max_tries: int = 1000,
+                 tasks: Sequence[str] | None = None) -> tuple[State, list[str]]:
+    """A random initial state and `length` distinct tasks (from `tasks`, default all), each valid where the
+    previous ones leave the scene."""
+    allowed = None if tasks is None else set(tasks)
     for _ in range(max_tries):
         s0 = random_initial(rng)
         s, chain = s0, []
         for _ in range(length):
-            options = [t for t in valid_tasks(s) if t not in chain]
+            options = [t for t in valid_tasks(s) if t not in chain and (allowed is None or t in allowed)]
             if not options:
                 break
             t = options[int(rng.integers(len(options)))]

@@ -15,6 +15,7 @@ import json
 import math
 import os
 import time
+from collections.abc import Sequence
 from pathlib import Path
 
 import jax
@@ -30,12 +31,16 @@ from seer_jax.envs.tasks import TASKS, instruction, task_id
 CHAIN_LENGTH = 5
 
 
-def make_chains(num_chains: int, seed: int = 0, length: int = CHAIN_LENGTH) -> list[tuple[dict, list[str]]]:
-    """The fixed evaluation chains: the same `seed` always gives the same list."""
+def make_chains(num_chains: int, seed: int = 0, length: int = CHAIN_LENGTH,
+                tasks: Sequence[str] | None = None) -> list[tuple[dict, list[str]]]:
+    """The fixed evaluation chains (drawn from `tasks`, default all): the same arguments give the same list."""
     if num_chains < 1:
         raise ValueError(f"num_chains must be >= 1, got {num_chains}")
+    if tasks is not None:
+        for t in tasks:
+            task_id(t)  # a clear error for an unknown name
     rng = np.random.default_rng(seed)
-    return [symbolic.sample_chain(rng, length) for _ in range(num_chains)]
+    return [symbolic.sample_chain(rng, length, tasks=tasks) for _ in range(num_chains)]
 
 
 def summarize(completed: np.ndarray, chains: list[list[str]], length: int = CHAIN_LENGTH) -> dict:
@@ -97,8 +102,10 @@ class _Gifs:
 def evaluate_chains(policy, variant: str = "D", num_chains: int = 1000, num_envs: int = 256, *,
                     max_steps: int = 360, seed: int = 0, image_size: int = 128, render_backend: str = "auto",
                     out_dir: str | os.PathLike | None = None, num_gifs: int = 0, json_path: str | None = None,
-                    progress: bool = True, env: PlayTableEnv | None = None) -> dict:
-    """Run `num_chains` fixed chains with `policy` on `variant`; returns (and optionally writes) metrics."""
+                    progress: bool = True, env: PlayTableEnv | None = None,
+                    tasks: Sequence[str] | None = None) -> dict:
+    """Run `num_chains` fixed chains with `policy` on `variant` (chains drawn from `tasks`, default all 33);
+    returns (and optionally writes) metrics."""
     if num_envs < 1:
         raise ValueError(f"num_envs must be >= 1, got {num_envs}")
     if max_steps < 1:
@@ -106,7 +113,7 @@ def evaluate_chains(policy, variant: str = "D", num_chains: int = 1000, num_envs
     env = env or get_env(variant)
     if env.variant.name != variant:
         raise ValueError(f"env is variant {env.variant.name!r}, asked to evaluate {variant!r}")
-    chains = make_chains(num_chains, seed)
+    chains = make_chains(num_chains, seed, tasks=tasks)
     needs_images = bool(getattr(policy, "needs_images", True))
     needs_priv = bool(getattr(policy, "needs_privileged", False))
     n = min(num_envs, num_chains)
@@ -176,6 +183,7 @@ def evaluate_chains(policy, variant: str = "D", num_chains: int = 1000, num_envs
     metrics = summarize(completed, [c for _, c in chains])
     metrics.update({
         "variant": variant, "max_steps": max_steps, "seed": seed, "num_envs": n,
+        "tasks": "all" if tasks is None else list(tasks),
         "image_size": image_size if needs_images else None,
         "render_backend": renderer.name if renderer is not None else None,
         "policy": type(policy).__name__, "wall_s": elapsed, "env_steps": total_steps,

@@ -20,7 +20,8 @@ def _sim(args: argparse.Namespace) -> int:
                              expert=ExpertConfig(speed=args.expert_speed, noise=args.expert_noise))
     m = evaluate_chains(policy, args.variant, args.chains, args.num_envs, max_steps=args.max_steps, seed=args.seed,
                         image_size=args.image_size, render_backend=args.render, out_dir=args.out,
-                        num_gifs=args.gifs, json_path=args.json, env=env)
+                        num_gifs=args.gifs, json_path=args.json, env=env,
+                        tasks=args.tasks.split(",") if args.tasks else None)
     lo, hi = m["avg_len_ci95"]
     print(json.dumps({"avg_len": m["avg_len"], "avg_len_ci95": [lo, hi], "success_at_length": m["success_at_length"],
                       "num_chains": m["num_chains"], "wall_s": round(m["wall_s"], 1)}, indent=2))
@@ -44,6 +45,7 @@ def register(subparsers, name: str, help_text: str) -> None:
     sim.add_argument("--image-size", type=int, default=224)
     sim.add_argument("--render", default="auto", choices=("auto", "warp", "mujoco"), help="render backend")
     sim.add_argument("--seed", type=int, default=0, help="chain list and reset seed")
+    sim.add_argument("--tasks", help="draw the chains from these tasks only (comma-separated; default all 33)")
     sim.add_argument("--expert-speed", type=float, default=1.0)
     sim.add_argument("--expert-noise", type=float, default=0.0)
     sim.add_argument("--json", help="write the metrics here (default: OUT/metrics.json when --out is given)")

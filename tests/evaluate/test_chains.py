@@ -21,6 +21,20 @@ def test_chains_are_fixed_and_valid():
             assert s is not None
 
 
+def test_chains_from_a_task_subset():
+    subset = ("open_drawer", "close_drawer", "move_slider_left", "move_slider_right", "turn_on_led", "turn_off_led")
+    chains = make_chains(30, seed=1, tasks=subset)
+    assert all(set(c) <= set(subset) and len(set(c)) == 5 for _, c in chains)
+    for s0, c in chains:  # each task valid where the previous ones leave the scene
+        s = s0
+        for t in c:
+            s = symbolic.apply(s, t)
+            assert s is not None, (s0, c)
+    assert make_chains(30, seed=1) != chains
+    with pytest.raises(ValueError, match="unknown playtable task"):
+        make_chains(2, tasks=("open_drawer", "fly"))
+
+
 def test_summarize_counts_lengths_and_tasks():
     chains = [["a", "b", "c", "d", "e"]] * 4
     m = summarize(np.array([0, 1, 5, 3]), chains)
