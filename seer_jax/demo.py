@@ -134,8 +134,9 @@ def write_report(out: Path, summary: dict) -> Path:
     if ev["seer"].get("gifs"):
         lines += ["A rollout of the trained model:", "", f"![rollout]({Path(ev['seer']['gifs'][0]).relative_to(out)})", ""]
     lines += ["A CPU-sized model trained for minutes on a few hundred demonstrations is far from the experts; the "
-              "ceiling and floor above are the honest frame. The GPU runs in `experiments/results/playtable.md` "
-              "train longer and larger.", ""]
+              "ceiling and floor above are the honest frame, and the training-variant row shows how much of the gap "
+              "is generalisation to the unseen scene. More data, steps and model (`--episodes-per-task`, `--steps`, "
+              "overrides such as `model.num_layers=...`) move it.", ""]
     path = out / "report.md"
     path.write_text("\n".join(lines))
     return path

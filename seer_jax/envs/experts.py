@@ -1,7 +1,7 @@
 """Scripted experts: state-based waypoint programs for every task, run per world inside jit.
 
 At the start of a subtask, `plan` turns the privileged scene state into up to `MAX_WAYPOINTS` waypoints
-(TCP position, yaw, gripper, tolerance, dwell). `act` then steers toward the current waypoint with the
+(TCP position, yaw, gripper, tolerance, dwell, speed). `act` then steers toward the current waypoint with the
 same 7-D relative actions a policy sends, and moves to the next one when the TCP is within tolerance and
 has dwelt there (or after `PHASE_TIMEOUT` steps, for pushes against something that stops the gripper).
 A plan that runs out before the task's detector fires is planned again from the scene then (`replan`):
@@ -28,7 +28,8 @@ PHASE_TIMEOUT = 45  # control steps
 Z_SAFE = 0.14  # travel height of the TCP
 OPEN, CLOSED = 1.0, -1.0
 CONTACT_SPEED = 0.5  # speed factor of strokes that push something (blocks, drawer, door, switch)
-DRAWER_FULL = 0.15  # m: lift from / place in the drawer first pull it at least this far open
+DRAWER_FULL = 0.15  # m: a lift from the drawer first pulls it open when it is open less than this
+DRAWER_OPEN_END = 0.168  # m: drawer position the opening stroke aims at
 # A waypoint row: x, y, z, yaw, grip, tolerance (m), dwell (steps), speed factor.
 WP = 8
 # The plan id after the tasks: random motion (play data), 4 random waypoints with random gripper states.
@@ -112,7 +113,7 @@ class Planner:
     def lift_drawer(self, s, p, i):
         """Lift block i from the drawer, pulling the drawer fully open first if it is not (the block
         rides along: it is grasped where it will be)."""
-        opened = s.replace(block_pos=s.block_pos.at[i, 1].add(-(self.DRAWER_OPEN_END - s.drawer)))
+        opened = s.replace(block_pos=s.block_pos.at[i, 1].add(-(DRAWER_OPEN_END - s.drawer)))
         yaw = self._grasp_yaw(p, i)
         return self._drawer_first(s, _pack(self._leave(s) + self._pull_drawer(s) + self._grasp(opened, p, i, yaw, 0.1)),
                                   self.lift(s, p, i))
@@ -161,13 +162,11 @@ class Planner:
             _w(b[0] + sign * 0.12 - sign * 0.02, b[1], z, 0.0, CLOSED, tol=0.01),
             _w(b[0] + sign * 0.10, b[1], Z_SAFE, 0.0, CLOSED, tol=0.02)])
 
-    DRAWER_OPEN_END = 0.168  # drawer position the opening stroke aims at
-
     def _pull_drawer(self, s):
         """Hook the handle from above and pull the drawer to `DRAWER_OPEN_END`, then rise (5 rows)."""
         f = self.f
         x, y = f.drawer_x, f.drawer_y - s.drawer - self.handle_gap
-        y_end = f.drawer_y - self.DRAWER_OPEN_END - self.handle_gap
+        y_end = f.drawer_y - DRAWER_OPEN_END - self.handle_gap
         return [_w(x, y, Z_SAFE, 0.0, CLOSED, tol=0.008),
                 _w(x, y, 0.075, 0.0, CLOSED, tol=0.004),
                 _w(x, y, 0.045, 0.0, CLOSED, tol=0.005),
@@ -265,7 +264,7 @@ class Planner:
         i = self._held(p)
         cy = f.drawer_y - s.drawer
         y = jnp.clip(cy, cy - f.drawer_depth / 2 + 0.035, S.CAB_FRONT_Y - 0.05)
-        cand = jnp.stack([jnp.array([f.drawer_x + dx, 0.0]) for dx in (-0.07, 0.0, 0.07)]).at[:, 1].set(y)
+        cand = jnp.stack([jnp.stack([jnp.asarray(f.drawer_x + dx), y]) for dx in (-0.07, 0.0, 0.07)])
         dest = self._free_spot(s, i, cand)
         return _pack(self._release(s, p, i, dest, S.DRAWER_FLOOR_Z + 0.002, s.angles[2]))
 

@@ -54,7 +54,8 @@ def run_subtasks(env: PlayTableEnv, expert: ScriptedExpert, state: EnvState, tas
     """Run task `task_ids[i]` in every active world; returns (state, success (N,), steps (N,), key).
 
     A world stops at its first success (its last recorded step is the one that achieved it) or after
-    `max_steps`; a plan that runs out before its detector fires is planned again; inactive worlds are stepped with a still gripper and not recorded. `EXPLORE` worlds run
+    `max_steps`; a plan that runs out before its detector fires is planned again; inactive worlds are
+    stepped with a still gripper and not recorded. `EXPLORE` worlds run
     their random-motion plan to its end and count as successful.
     """
     n = len(task_ids)
