@@ -10,6 +10,7 @@ def _sim(args: argparse.Namespace) -> int:
     from seer_jax.envs.env import get_env
     from seer_jax.envs.experts import ExpertConfig
     from seer_jax.evaluate.chains import evaluate_chains
+    from seer_jax.envs.tasks import task_id
     from seer_jax.evaluate.policies import load_policy, make_policy
 
     env = get_env(args.variant)
@@ -18,10 +19,16 @@ def _sim(args: argparse.Namespace) -> int:
     else:
         policy = make_policy(args.policy, env, seed=args.seed,
                              expert=ExpertConfig(speed=args.expert_speed, noise=args.expert_noise))
+    tasks = args.tasks.split(",") if args.tasks else None
+    try:
+        for t in tasks or ():
+            task_id(t)
+    except ValueError as e:
+        raise SystemExit(f"seer-jax eval sim --tasks: {e}")
     m = evaluate_chains(policy, args.variant, args.chains, args.num_envs, max_steps=args.max_steps, seed=args.seed,
                         image_size=args.image_size, render_backend=args.render, out_dir=args.out,
                         num_gifs=args.gifs, json_path=args.json, env=env,
-                        tasks=args.tasks.split(",") if args.tasks else None)
+                        tasks=tasks)
     lo, hi = m["avg_len_ci95"]
     print(json.dumps({"avg_len": m["avg_len"], "avg_len_ci95": [lo, hi], "success_at_length": m["success_at_length"],
                       "num_chains": m["num_chains"], "wall_s": round(m["wall_s"], 1)}, indent=2))

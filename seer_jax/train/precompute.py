@@ -16,6 +16,7 @@ from typing import Callable, Sequence
 
 import jax
 import jax.numpy as jnp
+from tqdm import tqdm
 import numpy as np
 
 from seer_jax.config import Config
@@ -92,7 +93,8 @@ def precompute_features(cfg: Config, out_dir: str, splits: Sequence[str] = ("tra
                     feature_shape=(2, 1 + m.num_patches, m.vit_width), frame_shape=(2, m.image_size, m.image_size, 3),
                     overwrite=overwrite)
             skipped = 0
-            for item in source.read(source.positions):
+            for item in tqdm(source.read(source.positions), total=len(source.positions),
+                             desc=f"features {source.name}/{split}", unit="ep"):
                 if item.trajectory is None:  # filtered by the spec, or bad with data.skip_bad
                     skipped += 1
                     continue
