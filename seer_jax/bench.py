@@ -153,6 +153,9 @@ def bench_train(cfg: Config, batch_size: int, steps: int, warmup: int, frozen_fe
     compiled = lowered.compile()
     compile_s = time.perf_counter() - t0
     flops = counted_flops(lowered)
+    flops_counted_on = jax.default_backend()
+    if flops is None:  # the GPU backend's cost analysis reports nothing: count the same step lowered for CPU
+        flops, flops_counted_on = counted_flops(lower_train_step_for_cpu(cfg, batch_size, frozen_features)), "cpu"
     holder = {"state": state}
 
     def run():
@@ -173,9 +176,30 @@ def bench_train(cfg: Config, batch_size: int, steps: int, warmup: int, frozen_fe
         **step_stats(times, (10, 90)),
         "samples_per_s": batch_size / med,
         "peak_memory_bytes": peak_memory_bytes(),
-        "flops_per_step": flops, "achieved_tflops": achieved, "peak_tflops": peak,
-        "mfu": achieved / peak if achieved and peak else None,
+        "flops_per_step": flops, "flops_counted_on": flops_counted_on, "achieved_tflops": achieved,
+        "peak_tflops": peak, "mfu": achieved / peak if achieved and peak else None,
     }
+
+
+def lower_train_step_for_cpu(cfg: Config, batch_size: int, frozen_features: bool):
+    """The train step of `bench_train` lowered (not compiled) for one CPU device, on abstract inputs."""
+    from seer_jax import parallel
+    from seer_jax.train.optimizer import make_optimizer
+    from seer_jax.train.state import abstract_state, state_shardings
+    from seer_jax.train.step import batch_shardings, make_train_step
+
+    cfg = replace(cfg, train=replace(cfg.train, batch_size=batch_size, grad_accum=1, mesh_data=1, mesh_fsdp=1))
+    mesh = parallel.mesh_from_config(cfg.train, jax.devices("cpu")[:1])
+    optimizer = make_optimizer(cfg.train)
+    abstract = abstract_state(cfg, optimizer)
+    shardings = state_shardings(abstract, mesh)
+    batch_sharding = batch_shardings(mesh)
+    with jax.default_device(jax.devices("cpu")[0]):
+        batch = jax.eval_shape(lambda: random_batch(cfg, batch_size, frozen_features, batch_sharding))
+    as_input = lambda x, sh: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=sh)  # noqa: E731
+    state = jax.tree.map(as_input, abstract, shardings)
+    batch = jax.tree.map(lambda x: as_input(x, batch_sharding), batch)
+    return make_train_step(cfg, mesh, optimizer, shardings).lower(state, batch)
 
 
 def observations(m, num_worlds: int, count: int = 16, seed: int = 0) -> list[dict]:

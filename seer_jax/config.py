@@ -67,6 +67,9 @@ class ModelConfig:
     vision_dtype: str = "bfloat16"
     compute_dtype: str = "float32"
     attention_impl: str = "xla"  # "xla" or "cudnn" (jax.nn.dot_product_attention implementation)
+    # Recompute each backbone and foresight-decoder block in the backward pass instead of keeping its
+    # activations: less memory (seer_large at B=64), more compute. Same values and gradients.
+    remat: bool = False
 
     def __post_init__(self):
         no = self.num_obs_token_per_image

@@ -32,3 +32,35 @@ def test_bench_infer_cached_and_uncached(tmp_path):
 def test_bench_infer_needs_20_steps_unless_allowed(tmp_path):
     with pytest.raises(SystemExit, match="at least 20 steps"):
         main(["bench", "infer", "--preset", "tiny", "--steps", "2", "--out", str(tmp_path / "x.json")])
+
+
+def test_train_flops_counted_on_cpu_scale_with_batch_and_drop_without_pixels():
+    """The FLOP count bench train falls back to on GPU (whose cost analysis reports none): the same step
+    lowered for CPU. Twice the batch is twice the FLOPs; frozen features skip the MAE forward."""
+    from seer_jax.bench import counted_flops, lower_train_step_for_cpu
+    from seer_jax.config import get_preset
+
+    cfg = get_preset("tiny")
+    one, two = (counted_flops(lower_train_step_for_cpu(cfg, b, False)) for b in (1, 2))
+    frozen = counted_flops(lower_train_step_for_cpu(cfg, 2, True))
+    assert 1.9 < two / one < 2.05, (one, two)  # the optimizer update does not scale with the batch
+    assert frozen < 0.9 * two
+
+
+def test_train_breakdown_script_times_every_part(tmp_path):
+    """experiments/gpu/train_breakdown.py (run on the GPU machine) on the tiny preset: every part timed,
+    FLOPs counted for the model parts."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parents[1] / "experiments" / "gpu"))
+    import train_breakdown
+
+    out = tmp_path / "bd.json"
+    assert train_breakdown.main(["--out", str(out), "--preset", "tiny", "--batch-size", "2", "--steps", "1",
+                                 "--warmup", "1"]) == 0
+    parts = json.loads(out.read_text())["parts"]
+    assert list(parts) == ["mae_forward", "text_forward", "resampler_fwd_bwd", "backbone_fwd_bwd",
+                           "foresight_decoder_fwd_bwd", "adamw_update"]
+    assert all(p["step_ms_median"] > 0 for p in parts.values())
+    assert all(parts[k]["flops"] > 0 for k in list(parts)[:-1])

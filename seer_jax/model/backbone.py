@@ -22,6 +22,7 @@ class GPT2Backbone(nn.Module):
     attn_dropout_rate: float = 0.1
     impl: str = "xla"
     dtype: jnp.dtype = jnp.float32
+    remat: bool = False  # recompute each block in the backward pass
 
     @nn.compact
     def __call__(self, x, mask, deterministic: bool = True):
@@ -29,8 +30,9 @@ class GPT2Backbone(nn.Module):
         x = nn.Dropout(self.dropout_rate)(x.astype(self.dtype), deterministic=deterministic)
         init = nn.initializers.normal(0.02)
         proj_init = nn.initializers.normal(0.02 / np.sqrt(2 * self.num_layers))
+        block = nn.remat(Block, static_argnums=(3,)) if self.remat else Block  # 3: `deterministic`
         for i in range(self.num_layers):
-            x = Block(self.num_heads, 4, "gelu_tanh", ln_eps=1e-5, dropout_rate=self.dropout_rate,
+            x = block(self.num_heads, 4, "gelu_tanh", ln_eps=1e-5, dropout_rate=self.dropout_rate,
                       attn_dropout_rate=self.attn_dropout_rate, impl=self.impl, kernel_init=init, proj_init=proj_init,
                       dtype=self.dtype, name=f"h_{i}")(x, mask, deterministic)
         return nn.LayerNorm(epsilon=1e-5, dtype=self.dtype, name="ln_f")(x)

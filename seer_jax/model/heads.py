@@ -47,6 +47,7 @@ class ForesightDecoder(nn.Module):
     mlp_ratio: int = 4
     impl: str = "xla"
     dtype: jnp.dtype = jnp.float32
+    remat: bool = False  # recompute each block in the backward pass
 
     @nn.compact
     def __call__(self, frs):
@@ -56,8 +57,9 @@ class ForesightDecoder(nn.Module):
         mask_token = self.param("mask_token", nn.initializers.normal(0.02), (1, 1, width))
         x = jnp.concatenate([x, jnp.broadcast_to(mask_token.astype(x.dtype), (n, self.num_patches, width))], axis=1)
         x = x + foresight_positions(width, num_frs, self.num_patches).astype(x.dtype)
+        block = nn.remat(Block) if self.remat else Block
         for i in range(self.depth):
-            x = Block(self.num_heads, self.mlp_ratio, "gelu", ln_eps=1e-5, impl=self.impl, dtype=self.dtype,
+            x = block(self.num_heads, self.mlp_ratio, "gelu", ln_eps=1e-5, impl=self.impl, dtype=self.dtype,
                       name=f"blocks_{i}")(x)
         x = nn.LayerNorm(epsilon=1e-5, dtype=self.dtype, name="norm")(x[:, num_frs:])
         return nn.Dense(self.patch_dim, kernel_init=xavier, dtype=self.dtype, name="pred")(x).astype(jnp.float32)

@@ -44,9 +44,37 @@ def attention(q, k, v, mask=None, *, impl: str = "xla", dropout_rate: float = 0.
         return jnp.einsum("bhts,bshd->bthd", probs, v)
     if impl == "cudnn" and q.dtype not in (jnp.bfloat16, jnp.float16):
         impl = "xla"  # cuDNN's fused kernel takes half precision only (the fp32 CLIP tower stays on XLA)
-    if impl == "cudnn" and mask is not None:
-        mask = jnp.broadcast_to(mask, (q.shape[0], q.shape[2], q.shape[1], k.shape[1]))
+    if impl == "cudnn":
+        return even_length_attention(q, k, v, mask)
     return jax.nn.dot_product_attention(q, k, v, mask=mask, implementation=impl)
+
+
+def even_length_attention(q, k, v, mask=None, *, implementation: str = "cudnn"):
+    """`jax.nn.dot_product_attention` at even sequence lengths, equal to it at any length.
+
+    Through cuDNN, JAX (0.10, 0.11) refuses to differentiate attention with an odd T or S: it always hands
+    the kernel a placeholder bias, and cuDNN's biased backward needs even lengths. Seer has odd ones (the
+    foresight decoder's No + P = 205 tokens). An odd length is padded by one: the padded key is hidden
+    (by `key_value_seq_lengths`, or a False column of the mask), the padded query row is dropped.
+    """
+    b, t, h, _ = q.shape
+    s = k.shape[1]
+    pt, ps = t % 2, s % 2
+    if mask is not None:
+        mask = jnp.broadcast_to(mask, (b, h, t, s))
+    if not (pt or ps):
+        return jax.nn.dot_product_attention(q, k, v, mask=mask, implementation=implementation)
+    q = jnp.pad(q, ((0, 0), (0, pt), (0, 0), (0, 0)))
+    k, v = (jnp.pad(x, ((0, 0), (0, ps), (0, 0), (0, 0))) for x in (k, v))
+    kv_lengths = None
+    if mask is None:
+        kv_lengths = jnp.full((b,), s, jnp.int32)
+    else:  # the padded key masked out; the padded query row repeats the last one (never fully masked)
+        mask = jnp.pad(jnp.pad(mask, ((0, 0), (0, 0), (0, 0), (0, ps))), ((0, 0), (0, 0), (0, pt), (0, 0)),
+                       mode="edge")
+    out = jax.nn.dot_product_attention(q, k, v, mask=mask, key_value_seq_lengths=kv_lengths,
+                                       implementation=implementation)
+    return out[:, :t]
 
 
 class SelfAttention(nn.Module):

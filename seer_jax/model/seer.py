@@ -57,10 +57,10 @@ class Seer(nn.Module):
         self.inv_tokens = self.param("inv_tokens", nn.initializers.zeros, (1, 1, c.action_pred_steps, d))
         self.timestep_embedding = self.param("timestep_embedding", nn.initializers.normal(0.02), (1, c.seq_len, 1, d))
         self.embedding_norm = nn.LayerNorm(epsilon=1e-5)
-        self.backbone = GPT2Backbone(c.num_layers, c.num_heads, c.dropout, c.attn_dropout, impl, cdt)
+        self.backbone = GPT2Backbone(c.num_layers, c.num_heads, c.dropout, c.attn_dropout, impl, cdt, c.remat)
         self.action_decoder = ActionDecoder()
         self.foresight_decoder = ForesightDecoder(c.num_patches, c.patch_dim, c.decoder_depth, c.decoder_heads,
-                                                  c.decoder_mlp_ratio, impl, cdt)
+                                                  c.decoder_mlp_ratio, impl, cdt, c.remat)
 
     # ---- per-frame and per-sample encoders ------------------------------------------------------------
     def vision_features(self, images):

@@ -73,3 +73,24 @@ def test_clip_per_microbatch_clips_the_running_sum(setup):
     assert m_each[1]["grad_norm"] <= 1e-3 * (1 + 1e-5)  # the accumulated gradient left the loop clipped
     diff = max(jax.tree.leaves(jax.tree.map(lambda a, b: float(np.abs(a - b).max()), once, each)))
     assert diff > 0  # Adam sees differently scaled gradients at step 2 (different moments)
+
+
+def test_remat_keeps_values_and_gradients(setup):
+    """`model.remat` recomputes the backbone and foresight-decoder blocks: same loss and gradients, with
+    dropout on, so the recomputed masks must match the first pass. In fp32: under bf16 the recomputation
+    rounds differently by a unit in the last place. (Its memory saving shows on the GPU only: XLA's CPU
+    memory analysis reports the same temporary size with and without rematerialisation.)"""
+    _, params, local = setup
+    cfg = override(get_preset("tiny"), ["model.dropout=0.1", "model.attn_dropout=0.1", "train.precision=fp32"])
+    mesh = parallel.make_mesh(1, 1, devices=jax.devices()[:1])
+    trainable, frozen = split_frozen(params)
+    out = []
+    for remat in (False, True):
+        c = override(cfg, [f"model.remat={remat}"])
+        loss = sp.make_loss_fn(c, mesh)
+        grad = jax.jit(jax.value_and_grad(lambda p, x: loss(p, frozen, x, jax.random.key(3), True)[0]))
+        out.append(grad(trainable, local))
+        assert (" remat2[" in str(jax.make_jaxpr(grad)(trainable, local))) == remat  # the flag takes effect
+    (l0, g0), (l1, g1) = out
+    np.testing.assert_allclose(l1, l0, rtol=1e-6)
+    jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-8), g1, g0)
