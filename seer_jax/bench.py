@@ -275,7 +275,7 @@ def _write(result: dict, out: str | None) -> None:
         Path(out).parent.mkdir(parents=True, exist_ok=True)
         Path(out).write_text(text)
     summary = {k: result[k] for k in ("device", "samples_per_s", "steps_per_s", "step_ms_median", "step_ms_p99",
-                                      "peak_memory_bytes", "mfu") if k in result}
+                                      "peak_memory_bytes", "mfu", "flops_per_sample") if k in result}
     print(json.dumps(summary, default=str))
 
 
@@ -299,6 +299,16 @@ def run_infer(args) -> int:
     return 0
 
 
+def run_flops(args) -> int:
+    cfg = _resolve(args)
+    flops = counted_flops(lower_train_step_for_cpu(cfg, args.batch_size, args.frozen_features))
+    _write({"kind": "train_flops", **environment(), "flops_counted_on": "cpu",
+            "config": {"preset": cfg.name, "batch_size": args.batch_size, "precision": cfg.train.precision,
+                       "frozen_features": args.frozen_features, "full": to_dict(cfg)},
+            "flops_per_step": flops, "flops_per_sample": flops / args.batch_size}, args.out)
+    return 0
+
+
 def _common(p: argparse.ArgumentParser, batch_size: int) -> None:
     p.add_argument("--preset", default="seer")
     p.add_argument("--batch-size", type=int, default=batch_size)
@@ -319,6 +329,14 @@ def register(subparsers, name: str, help_text: str) -> None:
     t.add_argument("--frozen-features", action="store_true", help="feed precomputed MAE features (frozen-feature mode)")
     t.add_argument("--peak-tflops", type=float, help="device peak for MFU (default: known cards)")
     t.set_defaults(func=run_train)
+    f = sub.add_parser("flops", help="FLOPs of one train step, counted on its HLO lowered for CPU (nothing runs)")
+    f.add_argument("--preset", default="seer")
+    f.add_argument("--batch-size", type=int, default=16)
+    f.add_argument("--attention", choices=("xla", "cudnn"))
+    f.add_argument("--frozen-features", action="store_true", help="the frozen-feature step (no MAE forward)")
+    f.add_argument("--out", help="write the JSON result here")
+    f.add_argument("override", nargs="*", help="config overrides section.field=value")
+    f.set_defaults(func=run_flops)
     i = sub.add_parser("infer", help="policy control-step latency (warm-up >= K steps; model.* overrides apply)")
     _common(i, batch_size=1)
     i.add_argument("--no-cache", action="store_true",

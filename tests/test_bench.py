@@ -64,3 +64,10 @@ def test_train_breakdown_script_times_every_part(tmp_path):
                            "foresight_decoder_fwd_bwd", "adamw_update"]
     assert all(p["step_ms_median"] > 0 for p in parts.values())
     assert all(parts[k]["flops"] > 0 for k in list(parts)[:-1])
+
+
+def test_bench_flops_cli(tmp_path, capsys):
+    out = tmp_path / "flops.json"
+    assert main(["bench", "flops", "--preset", "tiny", "--batch-size", "2", "--out", str(out)]) == 0
+    r = json.loads(out.read_text())
+    assert r["flops_per_step"] == 2 * r["flops_per_sample"] > 0 and r["config"]["batch_size"] == 2
