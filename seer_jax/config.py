@@ -276,6 +276,12 @@ def _presets() -> dict[str, Config]:
         _pt(lr=1e-3, batch=8, warmup=10, total=200, grad_clip=1.0))
     p["small"] = Config("small", SMALL, DataConfig(window=SMALL.seq_len + 3, rgb_pad=4, gripper_pad=2),
                         _ft(lr=1e-3, batch=32, warmup=50, total=1500, grad_clip=1.0))
+    # `small` pretraining on language-free play (the reference's recipe: goal image and state, [INV] sees
+    # observations only); K = 6 + atten_goal, so a `small` fine-tune slices its timestep embedding 8 -> 6.
+    p["small_pretrain"] = Config(
+        "small_pretrain", replace(SMALL, seq_len=SMALL.seq_len + 2, **{**PRETRAIN_FLAGS, "atten_goal": 2}),
+        DataConfig(window=SMALL.seq_len + 5, goal_offset=2, rgb_pad=4, gripper_pad=2, language="no lang"),
+        _pt(lr=1e-3, batch=32, warmup=50, total=1500, grad_clip=1.0))
     return p
 
 

@@ -1,0 +1,97 @@
+#!/usr/bin/env bash
+# Seer learns the MJX playtable, end to end, with the paper's ablations in miniature (issue: end to end).
+#
+#   OUT=dir [sizes...] bash experiments/gpu/playtable_e2e.sh [run ...]
+#
+# 1. data: expert demonstrations on variants A-C and language-free play (`seer-jax data build-sim`)
+# 2. `pretrain`: preset `small_pretrain` on the play data (goal image and state, [INV] sees observations)
+# 3. fine-tunes of preset `small` on the demonstrations, each evaluated on chained 5-task evaluation on the
+#    unseen variant D (`seer-jax eval sim`):
+#      full          full Seer, from scratch
+#      bc            (a) no foresight objective (train.loss_image=false)
+#      noinvfrs      (b) foresight objective, [INV] does not attend [FRS] (model.inv_sees_frs=false)
+#      full_pt       full Seer from the play pretraining ([INV]/[FRS] reset, timestep embedding 8 -> 6)
+#      full_10       full Seer, 10 % of the demonstrations (of each variant), from scratch
+#      full_pt_10    full Seer, 10 % of the demonstrations, pretrained
+#    Runs given as arguments replace this list. `pretrain` runs first when a *_pt run needs it.
+# Out: $OUT/build_sim.json, $OUT/<run>.metrics.jsonl, $OUT/eval_<run>.json, $OUT/e2e_summary.json
+# (rewritten after every evaluation, so a cut-short call keeps what finished). The vision encoder is the
+# preset's small MAE-shaped ViT trained with everything else (no pretrained MAE weights can be fetched).
+# Sizes (environment): EPISODES per task and variant, PLAY_EPISODES, IMAGE_SIZE, STEPS, PRETRAIN_STEPS,
+# BATCH, CHAINS, NUM_ENVS, TASKS (comma-separated or all), SEED.
+# On the GPU machine: TensorFlow (RLDS) and mujoco travel as wheels; see experiments/gpu/README.md.
+set -u
+: "${OUT:?set OUT}"
+WORK=${WORK:-/tmp/playtable_e2e}
+export EPISODES=${EPISODES:-20} PLAY_EPISODES=${PLAY_EPISODES:-96} IMAGE_SIZE=${IMAGE_SIZE:-64}
+export STEPS=${STEPS:-3000} PRETRAIN_STEPS=${PRETRAIN_STEPS:-3000} BATCH=${BATCH:-64}
+export CHAINS=${CHAINS:-1000} NUM_ENVS=${NUM_ENVS:-256} TASKS=${TASKS:-all} SEED=${SEED:-0}
+RUNS=("$@"); [ ${#RUNS[@]} -gt 0 ] || RUNS=(full bc noinvfrs full_pt full_10 full_pt_10)
+export PYTHONPATH=$PWD${PYTHONPATH:+:$PYTHONPATH}
+cli() { python -m seer_jax.cli "$@"; }
+mkdir -p "$OUT" "$WORK"
+task_args=(); [ "$TASKS" = all ] || task_args=(--tasks "$TASKS")
+
+if [ ! -f "$WORK/data/build_sim.json" ]; then
+  cli data build-sim --variants A,B,C --episodes-per-task "$EPISODES" --play-episodes "$PLAY_EPISODES" \
+    --image-size "$IMAGE_SIZE" --num-envs "$NUM_ENVS" --seed "$SEED" "${task_args[@]}" --out "$WORK/data" \
+    --overwrite || exit 1
+fi
+cp "$WORK/data/build_sim.json" "$OUT/"
+field() { python -c "import json,sys; print(json.load(open(sys.argv[1]))[sys.argv[2]])" "$WORK/data/build_sim.json" "$1"; }
+DEMOS=$(field demos_dir) PLAY=$(field play_dir)
+# 10 % of the demonstrations from each variant: the episodes are written variant by variant (A, B, C), so
+# the first tenth of each third of the split (boundaries off by the rare failed demonstration).
+tenth() { python -c "import json,sys; n=json.load(open(sys.argv[1]))['demos']['succeeded']; t=n//3; k=max(1,round(t/10))
+print('+'.join(f'train[{i*t}:{i*t+k}]' for i in range(3)))" "$WORK/data/build_sim.json"; }
+common=(model.image_size="$IMAGE_SIZE" train.batch_size="$BATCH" train.seed="$SEED" train.checkpoint_every=100000)
+
+train_run() { # name config data steps split [overrides...]
+  local name=$1 config=$2 data=$3 steps=$4 split=$5; shift 5
+  [ -d "$WORK/$name/checkpoints" ] && return 0
+  cli train --config "$config" --out "$WORK/$name" --train-split "$split" --no-progress --no-tensorboard \
+    data.datasets="$data" train.total_steps="$steps" train.warmup_steps=$((steps / 20 + 1)) "${common[@]}" "$@" \
+    || return 1
+  cp "$WORK/$name/metrics.jsonl" "$OUT/$name.metrics.jsonl"
+}
+
+summary() {
+  python - "$OUT" <<'EOF'
+import json, os, pathlib, sys
+from seer_jax.bench import environment
+out = pathlib.Path(sys.argv[1])
+rows = {}
+for f in sorted(out.glob("eval_*.json")):
+    m = json.loads(f.read_text())
+    rows[f.stem[5:]] = {k: m.get(k) for k in ("avg_len", "avg_len_ci95", "success_at_length", "num_chains",
+                                              "variant", "seed", "wall_s")}
+sizes = {k: os.environ.get(k) for k in ("EPISODES", "PLAY_EPISODES", "IMAGE_SIZE", "STEPS", "PRETRAIN_STEPS",
+                                        "BATCH", "CHAINS", "NUM_ENVS", "TASKS", "SEED")}
+(out / "e2e_summary.json").write_text(json.dumps({**environment(), "sizes": sizes, "runs": rows}, indent=1))
+print(json.dumps(rows))
+EOF
+}
+
+for run in "${RUNS[@]}"; do
+  case $run in
+    full) set -- small "" ;;
+    bc) set -- small "" train.loss_image=false ;;
+    noinvfrs) set -- small "" model.inv_sees_frs=false ;;
+    full_10) set -- small 10 ;;
+    full_pt) set -- small pt ;;
+    full_pt_10) set -- small pt10 ;;
+    *) echo "unknown run $run"; exit 2 ;;
+  esac
+  config=$1 mode=$2; shift 2
+  split="train"; init=()
+  case $mode in 10|pt10) split=$(tenth) ;; esac
+  case $mode in
+    pt|pt10)
+      train_run pretrain small_pretrain "$PLAY" "$PRETRAIN_STEPS" train || exit 1
+      init=(train.init_from="$WORK/pretrain/checkpoints" train.reset_action_token=true train.reset_obs_token=true) ;;
+  esac
+  train_run "$run" "$config" "$DEMOS" "$STEPS" "$split" "${init[@]}" "$@" || { echo "$run: training failed"; continue; }
+  cli eval sim --checkpoint "$WORK/$run/checkpoints" --variant D --chains "$CHAINS" --num-envs "$NUM_ENVS" \
+    --image-size "$IMAGE_SIZE" --seed "$SEED" "${task_args[@]}" --json "$OUT/eval_$run.json" || echo "$run: eval failed"
+  summary
+done
