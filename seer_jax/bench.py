@@ -182,13 +182,15 @@ def bench_train(cfg: Config, batch_size: int, steps: int, warmup: int, frozen_fe
 
 
 def lower_train_step_for_cpu(cfg: Config, batch_size: int, frozen_features: bool):
-    """The train step of `bench_train` lowered (not compiled) for one CPU device, on abstract inputs."""
+    """The train step of `bench_train` lowered (not compiled) for one CPU device, on abstract inputs; with
+    XLA attention, the same arithmetic as cuDNN's kernel (which does not lower for CPU)."""
     from seer_jax import parallel
     from seer_jax.train.optimizer import make_optimizer
     from seer_jax.train.state import abstract_state, state_shardings
     from seer_jax.train.step import batch_shardings, make_train_step
 
-    cfg = replace(cfg, train=replace(cfg.train, batch_size=batch_size, grad_accum=1, mesh_data=1, mesh_fsdp=1))
+    cfg = replace(cfg, model=replace(cfg.model, attention_impl="xla"),
+                  train=replace(cfg.train, batch_size=batch_size, grad_accum=1, mesh_data=1, mesh_fsdp=1))
     mesh = parallel.mesh_from_config(cfg.train, jax.devices("cpu")[:1])
     optimizer = make_optimizer(cfg.train)
     abstract = abstract_state(cfg, optimizer)

@@ -71,3 +71,7 @@ def test_bench_flops_cli(tmp_path, capsys):
     assert main(["bench", "flops", "--preset", "tiny", "--batch-size", "2", "--out", str(out)]) == 0
     r = json.loads(out.read_text())
     assert r["flops_per_step"] == 2 * r["flops_per_sample"] > 0 and r["config"]["batch_size"] == 2
+    # a cuDNN-attention config is counted through XLA attention (cuDNN does not lower for CPU): same count
+    assert main(["bench", "flops", "--preset", "tiny", "--batch-size", "2", "--attention", "cudnn",
+                 "--out", str(out)]) == 0
+    assert json.loads(out.read_text())["flops_per_step"] == r["flops_per_step"]

@@ -113,7 +113,10 @@ def main(argv=None) -> int:
 
         c0 = time.perf_counter()
         times = time_steps(run, args.steps, args.warmup)
-        flops = cpu_flops(fn, *fargs) if name != "adamw_update" else None
+        try:  # a part built with cuDNN attention does not lower for CPU: no count for it
+            flops = cpu_flops(fn, *fargs) if name != "adamw_update" else None
+        except Exception:  # noqa: BLE001
+            flops = None
         med = float(np.median(times))
         part = {**step_stats(times, (10, 90)), "first_calls_s": time.perf_counter() - c0 - sum(times),
                 "flops": flops, "tflops_per_s": flops / med / 1e12 if flops else None}
