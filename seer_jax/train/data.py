@@ -15,14 +15,16 @@ import numpy as np
 
 from seer_jax import parallel
 from seer_jax.config import Config
+from seer_jax.losses import FORESIGHT_KEY
+from seer_jax.train.step import FEATURE_KEY
 
 SCHEMA_KEYS = ("frames", "frame_mask", "state", "actions", "action_mask", "instruction")
 # Frozen-feature batches (data.features_dir) carry stored MAE features and the foresight targets, no "frames".
-FEATURE_SCHEMA_KEYS = ("vision_features", "foresight_frames") + SCHEMA_KEYS[1:]
+FEATURE_SCHEMA_KEYS = (FEATURE_KEY, FORESIGHT_KEY) + SCHEMA_KEYS[1:]
 
 
 def schema_keys(batch: dict) -> tuple[str, ...]:
-    return FEATURE_SCHEMA_KEYS if "vision_features" in batch else SCHEMA_KEYS
+    return FEATURE_SCHEMA_KEYS if FEATURE_KEY in batch else SCHEMA_KEYS
 
 
 def per_host_batch_size(cfg: Config) -> int:
@@ -51,11 +53,11 @@ def check_batch(batch: dict, cfg: Config, batch_size: int) -> None:
         "action_mask": ((batch_size, kp, m.action_pred_steps), np.bool_),
     }
     if keys is FEATURE_SCHEMA_KEYS:
-        feats = np.asarray(batch["vision_features"])
+        feats = np.asarray(batch[FEATURE_KEY])
         want = (batch_size, m.seq_len, 2, 1 + m.num_patches, m.vit_width)
         if feats.shape != want or feats.dtype.kind != "f":
-            raise ValueError(f"batch['vision_features'] is {feats.dtype} {feats.shape}; expected float {want}")
-        expect["foresight_frames"] = ((batch_size, kp, 2, s, s, 3), np.uint8)
+            raise ValueError(f"batch[{FEATURE_KEY!r}] is {feats.dtype} {feats.shape}; expected float {want}")
+        expect[FORESIGHT_KEY] = ((batch_size, kp, 2, s, s, 3), np.uint8)
     else:
         expect["frames"] = ((batch_size, L, 2, s, s, 3), np.uint8)
     for key, (shape, dtype) in expect.items():
