@@ -122,17 +122,19 @@ class FeatureStore:
                                     f"{self.frame_shape}")
         return feats, frames
 
+    def _config_diffs(self, model_cfg, fields) -> list[str]:
+        stored, want = self.meta["encoder"], encoder_config(model_cfg)
+        return [f"model.{k}: store {stored[k]!r}, model {want[k]!r}" for k in fields if stored[k] != want[k]]
+
     def check_model(self, model_cfg) -> None:
         """Stop when the stored shapes cannot feed `model_cfg` (image size, patch size, MAE width)."""
-        stored, want = self.meta["encoder"], encoder_config(model_cfg)
-        diffs = [f"model.{k}: store {stored[k]!r}, model {want[k]!r}" for k in SHAPE_FIELDS if stored[k] != want[k]]
+        diffs = self._config_diffs(model_cfg, SHAPE_FIELDS)
         if diffs:
             raise FeatureStoreError(f"the feature store {self.directory} cannot feed this model: " + "; ".join(diffs))
 
     def check_encoder(self, model_cfg, fingerprint: str) -> None:
         """Stop when the features were computed by another encoder: config (`ENCODER_FIELDS`) or weights."""
-        stored, want = self.meta["encoder"], encoder_config(model_cfg)
-        diffs = [f"model.{k}: store {stored[k]!r}, model {want[k]!r}" for k in ENCODER_FIELDS if stored[k] != want[k]]
+        diffs = self._config_diffs(model_cfg, ENCODER_FIELDS)
         if self.meta["encoder_fingerprint"] != fingerprint:
             diffs.append(f"MAE weights: store {self.meta['encoder_fingerprint']}, model {fingerprint}")
         if diffs:
