@@ -36,11 +36,14 @@ def make_chains(num_chains: int, seed: int = 0, length: int = CHAIN_LENGTH,
     """The fixed evaluation chains (drawn from `tasks`, default all): the same arguments give the same list."""
     if num_chains < 1:
         raise ValueError(f"num_chains must be >= 1, got {num_chains}")
-    if tasks is not None:
-        for t in tasks:
-            task_id(t)  # a clear error for an unknown name
+    for t in tasks or ():
+        task_id(t)  # a clear error for an unknown name
     rng = np.random.default_rng(seed)
-    return [symbolic.sample_chain(rng, length, tasks=tasks) for _ in range(num_chains)]
+    try:
+        return [symbolic.sample_chain(rng, length, tasks=tasks) for _ in range(num_chains)]
+    except RuntimeError as e:
+        raise ValueError(f"the tasks {list(tasks or TASKS)} do not form chains of {length} distinct valid tasks "
+                         f"({e}); add tasks") from None
 
 
 def summarize(completed: np.ndarray, chains: list[list[str]], length: int = CHAIN_LENGTH) -> dict:

@@ -9,22 +9,20 @@ import json
 def _sim(args: argparse.Namespace) -> int:
     from seer_jax.envs.env import get_env
     from seer_jax.envs.experts import ExpertConfig
-    from seer_jax.evaluate.chains import evaluate_chains
-    from seer_jax.envs.tasks import task_id
+    from seer_jax.evaluate.chains import evaluate_chains, make_chains
     from seer_jax.evaluate.policies import load_policy, make_policy
 
+    tasks = args.tasks.split(",") if args.tasks else None
+    try:
+        make_chains(args.chains, args.seed, tasks=tasks)  # unknown tasks, or too few for a chain: before loading
+    except ValueError as e:
+        raise SystemExit(f"seer-jax eval sim: {e}")
     env = get_env(args.variant)
     if args.checkpoint:
         policy = load_policy(args.checkpoint, num_worlds=min(args.num_envs, args.chains), export=args.export)
     else:
         policy = make_policy(args.policy, env, seed=args.seed,
                              expert=ExpertConfig(speed=args.expert_speed, noise=args.expert_noise))
-    tasks = args.tasks.split(",") if args.tasks else None
-    try:
-        for t in tasks or ():
-            task_id(t)
-    except ValueError as e:
-        raise SystemExit(f"seer-jax eval sim --tasks: {e}")
     m = evaluate_chains(policy, args.variant, args.chains, args.num_envs, max_steps=args.max_steps, seed=args.seed,
                         image_size=args.image_size, render_backend=args.render, out_dir=args.out,
                         num_gifs=args.gifs, json_path=args.json, env=env,

@@ -33,6 +33,8 @@ def test_chains_from_a_task_subset():
     assert make_chains(30, seed=1) != chains
     with pytest.raises(ValueError, match="unknown playtable task"):
         make_chains(2, tasks=("open_drawer", "fly"))
+    with pytest.raises(ValueError, match="do not form chains of 5"):  # three tasks cannot make five distinct
+        make_chains(2, tasks=("open_drawer", "close_drawer", "turn_on_led"))
 
 
 def test_summarize_counts_lengths_and_tasks():
