@@ -62,7 +62,7 @@ def test_train_breakdown_script_times_every_part(tmp_path):
     parts = json.loads(out.read_text())["parts"]
     assert list(parts) == ["mae_forward", "text_forward", "resampler_fwd_bwd", "backbone_fwd_bwd",
                            "foresight_decoder_fwd_bwd", "adamw_update"]
-    assert all(p["step_ms_median"] > 0 for p in parts.values())
+    assert all(p["step_ms_median"] > 0 and p["temp_bytes"] >= 0 for p in parts.values())
     assert all(parts[k]["flops"] > 0 for k in list(parts)[:-1])
 
 

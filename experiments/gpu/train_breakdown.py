@@ -7,7 +7,8 @@ batch B (K frames, two views): the frozen parts forward only (MAE over B*K*2 fra
 tower), the trainable parts forward + backward (the perceiver resampler over B*K*2 frames, the GPT-2
 backbone over B sequences of K*T tokens with the Seer mask, the foresight decoder over B*K*2 [FRS]
 groups), and the AdamW update of the trainable parameters. Per part: median ms of `--steps` calls after
-warm-up, FLOPs counted on the part's HLO lowered for CPU, and the TFLOP/s they imply. The JSON is
+warm-up, compile time, the compiled program's temporary buffer bytes (XLA's memory analysis on the device
+it runs on), FLOPs counted on the part's HLO lowered for CPU, and the TFLOP/s they imply. The JSON is
 rewritten after every part, so a cut-short run keeps what it measured.
 """
 
@@ -104,21 +105,25 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     for name, (fn, fargs) in parts(cfg, args.batch_size).items():
         holder = {"args": fargs}
+        c0 = time.perf_counter()
+        compiled = fn.lower(*fargs).compile()
+        compile_s = time.perf_counter() - c0
+        memory = compiled.memory_analysis()
 
         def run():
-            res = fn(*holder["args"])
+            res = compiled(*holder["args"])
             if name == "adamw_update":  # donated: feed the outputs back
                 holder["args"] = (*res, holder["args"][2])
             return res
 
-        c0 = time.perf_counter()
         times = time_steps(run, args.steps, args.warmup)
         try:  # a part built with cuDNN attention does not lower for CPU: no count for it
             flops = cpu_flops(fn, *fargs) if name != "adamw_update" else None
         except Exception:  # noqa: BLE001
             flops = None
         med = float(np.median(times))
-        part = {**step_stats(times, (10, 90)), "first_calls_s": time.perf_counter() - c0 - sum(times),
+        part = {**step_stats(times, (10, 90)), "compile_s": compile_s,
+                "temp_bytes": getattr(memory, "temp_size_in_bytes", None),
                 "flops": flops, "tflops_per_s": flops / med / 1e12 if flops else None}
         result["parts"][name] = part
         result["elapsed_s"] = time.perf_counter() - t0
