@@ -14,9 +14,12 @@
 #      full_10       full Seer, 10 % of the demonstrations (of each variant), from scratch
 #      full_pt_10    full Seer, 10 % of the demonstrations, pretrained
 #    Runs given as arguments replace this list. `pretrain` runs first when a *_pt run needs it.
-# Out: $OUT/build_sim.json, $OUT/<run>.metrics.jsonl, $OUT/eval_<run>.json, $OUT/e2e_summary.json
-# (rewritten after every evaluation, so a cut-short call keeps what finished). The vision encoder is the
-# preset's small MAE-shaped ViT trained with everything else (no pretrained MAE weights can be fetched).
+# Out: $OUT/e2e_summary.json, and $OUT/e2e_results.tar.gz (build_sim.json, each run's config.json and
+# metrics.jsonl, eval_<run>.json with its chains plot and a GIF), both rewritten after every evaluation so
+# that a cut-short call keeps what finished. Finished stages are kept under $WORK and skipped: a later call
+# on the same machine goes on where an earlier one stopped, and its summary holds every run so far.
+# The vision encoder is the preset's small MAE-shaped ViT trained with everything else (no pretrained MAE
+# weights can be fetched).
 # Sizes (environment): EPISODES per task and variant, PLAY_EPISODES, IMAGE_SIZE, STEPS, PRETRAIN_STEPS,
 # BATCH, CHAINS, NUM_ENVS, TASKS (comma-separated or all), SEED.
 # On the GPU machine: TensorFlow (RLDS) and mujoco travel as wheels; see experiments/gpu/README.md.
@@ -37,7 +40,6 @@ if [ ! -f "$WORK/data/build_sim.json" ]; then
     --image-size "$IMAGE_SIZE" --num-envs "$NUM_ENVS" --seed "$SEED" "${task_args[@]}" --out "$WORK/data" \
     --overwrite || exit 1
 fi
-cp "$WORK/data/build_sim.json" "$OUT/"
 field() { python -c "import json,sys; print(json.load(open(sys.argv[1]))[sys.argv[2]])" "$WORK/data/build_sim.json" "$1"; }
 DEMOS=$(field demos_dir) PLAY=$(field play_dir)
 # 10 % of the demonstrations from each variant: the episodes are written variant by variant (A, B, C), so
@@ -49,26 +51,30 @@ common=(model.image_size="$IMAGE_SIZE" train.batch_size="$BATCH" train.seed="$SE
 train_run() { # name config data steps split [overrides...]
   local name=$1 config=$2 data=$3 steps=$4 split=$5; shift 5
   [ -d "$WORK/$name/checkpoints" ] && return 0
+  rm -rf "$WORK/$name"
   cli train --config "$config" --out "$WORK/$name" --train-split "$split" --no-progress --no-tensorboard \
     data.datasets="$data" train.total_steps="$steps" train.warmup_steps=$((steps / 20 + 1)) "${common[@]}" "$@" \
     || return 1
-  cp "$WORK/$name/metrics.jsonl" "$OUT/$name.metrics.jsonl"
 }
 
 summary() {
-  python - "$OUT" <<'EOF'
+  # $OUT takes at most 8 files: the summary, and one archive of the rest.
+  (cd "$WORK" && tar czf "$OUT/e2e_results.tar.gz" data/build_sim.json eval_*.json eval_*/*.png eval_*/*.gif \
+    */metrics.jsonl */config.json 2>/dev/null)
+  python - "$WORK" "$OUT" <<'EOF'
 import json, os, pathlib, sys
 from seer_jax.bench import environment
-out = pathlib.Path(sys.argv[1])
+work, out = pathlib.Path(sys.argv[1]), pathlib.Path(sys.argv[2])
 rows = {}
-for f in sorted(out.glob("eval_*.json")):
+for f in sorted(work.glob("eval_*.json")):
     m = json.loads(f.read_text())
     rows[f.stem[5:]] = {k: m.get(k) for k in ("avg_len", "avg_len_ci95", "success_at_length", "num_chains",
-                                              "variant", "seed", "wall_s")}
+                                              "variant", "seed", "max_steps", "tasks", "image_size",
+                                              "render_backend", "wall_s", "per_task", "completed")}
 sizes = {k: os.environ.get(k) for k in ("EPISODES", "PLAY_EPISODES", "IMAGE_SIZE", "STEPS", "PRETRAIN_STEPS",
                                         "BATCH", "CHAINS", "NUM_ENVS", "TASKS", "SEED")}
 (out / "e2e_summary.json").write_text(json.dumps({**environment(), "sizes": sizes, "runs": rows}, indent=1))
-print(json.dumps(rows))
+print(json.dumps({k: (v['avg_len'], v['avg_len_ci95']) for k, v in rows.items()}))
 EOF
 }
 
@@ -91,7 +97,10 @@ for run in "${RUNS[@]}"; do
       init=(train.init_from="$WORK/pretrain/checkpoints" train.reset_action_token=true train.reset_obs_token=true) ;;
   esac
   train_run "$run" "$config" "$DEMOS" "$STEPS" "$split" "${init[@]}" "$@" || { echo "$run: training failed"; continue; }
-  cli eval sim --checkpoint "$WORK/$run/checkpoints" --variant D --chains "$CHAINS" --num-envs "$NUM_ENVS" \
-    --image-size "$IMAGE_SIZE" --seed "$SEED" "${task_args[@]}" --json "$OUT/eval_$run.json" || echo "$run: eval failed"
+  if [ ! -f "$WORK/eval_$run.json" ]; then
+    cli eval sim --checkpoint "$WORK/$run/checkpoints" --variant D --chains "$CHAINS" --num-envs "$NUM_ENVS" \
+      --image-size "$IMAGE_SIZE" --seed "$SEED" "${task_args[@]}" --json "$WORK/eval_$run.json" \
+      --out "$WORK/eval_$run" --gifs 1 || echo "$run: eval failed"
+  fi
   summary
 done
