@@ -21,14 +21,14 @@
 # The vision encoder is the preset's small MAE-shaped ViT trained with everything else (no pretrained MAE
 # weights can be fetched).
 # Sizes (environment): EPISODES per task and variant, PLAY_EPISODES, IMAGE_SIZE, STEPS, PRETRAIN_STEPS,
-# BATCH, CHAINS, NUM_ENVS, TASKS (comma-separated or all), SEED.
+# BATCH, CHAINS, NUM_ENVS, TASKS (comma-separated or all), SEED, JOBS (runs at a time).
 # On the GPU machine: TensorFlow (RLDS) and mujoco travel as wheels; see experiments/gpu/README.md.
 set -u
 : "${OUT:?set OUT}"
 WORK=${WORK:-/tmp/playtable_e2e}
 export EPISODES=${EPISODES:-20} PLAY_EPISODES=${PLAY_EPISODES:-96} IMAGE_SIZE=${IMAGE_SIZE:-64}
 export STEPS=${STEPS:-3000} PRETRAIN_STEPS=${PRETRAIN_STEPS:-3000} BATCH=${BATCH:-64}
-export CHAINS=${CHAINS:-1000} NUM_ENVS=${NUM_ENVS:-256} TASKS=${TASKS:-all} SEED=${SEED:-0}
+export CHAINS=${CHAINS:-1000} NUM_ENVS=${NUM_ENVS:-256} TASKS=${TASKS:-all} SEED=${SEED:-0} JOBS=${JOBS:-1}
 RUNS=("$@"); [ ${#RUNS[@]} -gt 0 ] || RUNS=(full bc noinvfrs full_pt full_10 full_pt_10)
 export PYTHONPATH=$PWD${PYTHONPATH:+:$PYTHONPATH}
 cli() { python -m seer_jax.cli "$@"; }
@@ -60,7 +60,7 @@ train_run() { # name config data steps split [overrides...]
 summary() {
   # $OUT takes at most 8 files: the summary, and one archive of the rest.
   (cd "$WORK" && tar czf "$OUT/e2e_results.tar.gz" data/build_sim.json eval_*.json eval_*/*.png eval_*/*.gif \
-    */metrics.jsonl */config.json 2>/dev/null)
+    */metrics.jsonl */config.json ./*.log 2>/dev/null)
   python - "$WORK" "$OUT" <<'EOF'
 import json, os, pathlib, sys
 from seer_jax.bench import environment
@@ -72,13 +72,14 @@ for f in sorted(work.glob("eval_*.json")):
                                               "variant", "seed", "max_steps", "tasks", "image_size",
                                               "render_backend", "wall_s", "per_task", "completed")}
 sizes = {k: os.environ.get(k) for k in ("EPISODES", "PLAY_EPISODES", "IMAGE_SIZE", "STEPS", "PRETRAIN_STEPS",
-                                        "BATCH", "CHAINS", "NUM_ENVS", "TASKS", "SEED")}
+                                        "BATCH", "CHAINS", "NUM_ENVS", "TASKS", "SEED", "JOBS")}
 (out / "e2e_summary.json").write_text(json.dumps({**environment(), "sizes": sizes, "runs": rows}, indent=1))
 print(json.dumps({k: (v['avg_len'], v['avg_len_ci95']) for k, v in rows.items()}))
 EOF
 }
 
-for run in "${RUNS[@]}"; do
+run_one() { # run: train it, evaluate it on D, rewrite the summary
+  local run=$1; set --
   case $run in
     full) set -- small "" ;;
     bc) set -- small "" train.loss_image=false ;;
@@ -86,21 +87,42 @@ for run in "${RUNS[@]}"; do
     full_10) set -- small 10 ;;
     full_pt) set -- small pt ;;
     full_pt_10) set -- small pt10 ;;
-    *) echo "unknown run $run"; exit 2 ;;
+    *) echo "unknown run $run"; return 2 ;;
   esac
-  config=$1 mode=$2; shift 2
-  split="train"; init=()
+  local config=$1 mode=$2; shift 2
+  local split="train" init=()
   case $mode in 10|pt10) split=$(tenth) ;; esac
   case $mode in
-    pt|pt10)
-      train_run pretrain small_pretrain "$PLAY" "$PRETRAIN_STEPS" train || exit 1
-      init=(train.init_from="$WORK/pretrain/checkpoints" train.reset_action_token=true train.reset_obs_token=true) ;;
+    pt|pt10) init=(train.init_from="$WORK/pretrain/checkpoints" train.reset_action_token=true
+                   train.reset_obs_token=true) ;;
   esac
-  train_run "$run" "$config" "$DEMOS" "$STEPS" "$split" "${init[@]}" "$@" || { echo "$run: training failed"; continue; }
+  train_run "$run" "$config" "$DEMOS" "$STEPS" "$split" "${init[@]}" "$@" || { echo "$run: training failed"; return 1; }
   if [ ! -f "$WORK/eval_$run.json" ]; then
     cli eval sim --checkpoint "$WORK/$run/checkpoints" --variant D --chains "$CHAINS" --num-envs "$NUM_ENVS" \
       --image-size "$IMAGE_SIZE" --seed "$SEED" "${task_args[@]}" --json "$WORK/eval_$run.json" \
-      --out "$WORK/eval_$run" --gifs 1 || echo "$run: eval failed"
+      --out "$WORK/eval_$run" --gifs 1 || { echo "$run: eval failed"; return 1; }
   fi
-  summary
-done
+  { flock 9; summary; } 9>"$WORK/.summary.lock"
+}
+
+# JOBS runs at a time (one GPU holds several of these small models; each log goes to $WORK/<run>.log).
+# The runs from the play pretraining start once it has finished.
+launch() { # run
+  while [ "$(jobs -rp | wc -l)" -ge "$JOBS" ]; do wait -n; done
+  { run_one "$1" >"$WORK/$1.log" 2>&1; echo "$1: exit $? ($(date +%T))"; tail -3 "$WORK/$1.log"; } &
+}
+pt_runs=() other_runs=()
+for run in "${RUNS[@]}"; do case $run in *_pt*) pt_runs+=("$run") ;; *) other_runs+=("$run") ;; esac; done
+if [ ${#pt_runs[@]} -gt 0 ]; then
+  { train_run pretrain small_pretrain "$PLAY" "$PRETRAIN_STEPS" train >"$WORK/pretrain.log" 2>&1
+    echo "pretrain: exit $? ($(date +%T))"; tail -3 "$WORK/pretrain.log"; } &
+  pretrain_pid=$!
+fi
+for run in "${other_runs[@]}"; do launch "$run"; done
+if [ ${#pt_runs[@]} -gt 0 ]; then
+  wait "$pretrain_pid"
+  [ -d "$WORK/pretrain/checkpoints" ] || { echo "pretraining failed: no fine-tunes from it"; pt_runs=(); }
+fi
+for run in "${pt_runs[@]}"; do launch "$run"; done
+wait
+summary
