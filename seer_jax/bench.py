@@ -41,13 +41,18 @@ def environment() -> dict:
     import optax
 
     dev = jax.devices()[0]
-    try:
-        commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True,
-                                cwd=Path(__file__).resolve().parent).stdout.strip()
-        dirty = bool(subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True,
-                                    text=True, cwd=Path(__file__).resolve().parent).stdout.strip())
-    except (OSError, subprocess.CalledProcessError):  # a copy without .git (the GPU machine): say so
-        commit, dirty = os.environ.get("SEER_JAX_COMMIT", "unknown"), False
+    # A copy of the tree made elsewhere (the GPU machine's) may carry no .git, or a stale one: the commit it
+    # was made from, passed in, wins.
+    commit, dirty = os.environ.get("SEER_JAX_COMMIT"), False
+    if not commit:
+        try:
+            here = Path(__file__).resolve().parent
+            commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True,
+                                    cwd=here).stdout.strip()
+            dirty = bool(subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
+                                        capture_output=True, text=True, cwd=here).stdout.strip())
+        except (OSError, subprocess.CalledProcessError):
+            commit = "unknown"
     return {
         "device": getattr(dev, "device_kind", dev.platform), "platform": dev.platform,
         "num_devices": jax.device_count(), "num_processes": jax.process_count(),

@@ -75,3 +75,14 @@ def test_bench_flops_cli(tmp_path, capsys):
     assert main(["bench", "flops", "--preset", "tiny", "--batch-size", "2", "--attention", "cudnn",
                  "--out", str(out)]) == 0
     assert json.loads(out.read_text())["flops_per_step"] == r["flops_per_step"]
+
+
+def test_environment_takes_the_commit_passed_in(monkeypatch):
+    """A copy made elsewhere (the GPU machine's) may hold a stale .git: SEER_JAX_COMMIT wins over it."""
+    from seer_jax.bench import environment
+
+    monkeypatch.setenv("SEER_JAX_COMMIT", "0123abc")
+    env = environment()
+    assert (env["commit"], env["dirty"]) == ("0123abc", False)
+    monkeypatch.delenv("SEER_JAX_COMMIT")
+    assert environment()["commit"] != "0123abc"

@@ -1,9 +1,10 @@
 """The end-to-end ablation table and plot from `playtable_e2e.sh`'s `e2e_summary.json`.
 
-  python experiments/gpu/e2e_table.py e2e_summary.json --plot playtable_ablations.png > table.md
+  python experiments/gpu/e2e_table.py e2e_summary.json --plot ablations.png [--losses RUNS_DIR losses.png]
 
 One row per run: Avg. Len with its 95 % confidence interval (as `eval sim` reports it), and the success
-rate at chain lengths 1..5, each with a 95 % normal-approximation interval over the chains.
+rate at chain lengths 1..5, each with a 95 % normal-approximation interval over the chains. `--losses`
+plots each run's training losses from RUNS_DIR/<run>/metrics.jsonl.
 """
 
 from __future__ import annotations
@@ -69,15 +70,41 @@ def plot(runs: dict, path: str) -> None:
     fig.savefig(path, dpi=110)
 
 
+def plot_losses(runs: list[str], runs_dir: str, path: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.5))
+    for name in runs:
+        rows = [json.loads(line) for line in open(f"{runs_dir}/{name}/metrics.jsonl") if line.strip()]
+        train = [r for r in rows if r.get("split") == "train"]
+        for ax, key in zip(axes, ("arm", "gripper", "image")):
+            pts = [(r["step"], r[key]) for r in train if key in r]
+            if pts:
+                ax.plot(*zip(*pts), label=name, lw=1)
+    for ax, key in zip(axes, ("arm (smooth L1)", "gripper (BCE)", "foresight image (MSE)")):
+        ax.set_title(key)
+        ax.set_yscale("log")
+        ax.set_xlabel("step")
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("summary")
     ap.add_argument("--plot", help="write the ablation plot (PNG) here")
+    ap.add_argument("--losses", nargs=2, metavar=("RUNS_DIR", "PNG"), help="plot the runs' training losses")
     args = ap.parse_args()
     runs = json.load(open(args.summary))["runs"]
     print(table(runs))
     if args.plot:
         plot(runs, args.plot)
+    if args.losses:
+        plot_losses(sorted(runs), *args.losses)
 
 
 if __name__ == "__main__":

@@ -22,7 +22,8 @@
 # weights can be fetched).
 # Sizes (environment): EPISODES per task and variant, PLAY_EPISODES, IMAGE_SIZE, STEPS, PRETRAIN_STEPS,
 # BATCH, CHAINS, NUM_ENVS, TASKS (comma-separated or all), SEED, JOBS (runs at a time).
-# On the GPU machine: TensorFlow (RLDS) and mujoco travel as wheels; see experiments/gpu/README.md.
+# On the GPU machine: TensorFlow (RLDS), mujoco and warp-lang travel in the bundle, and the CLIP BPE file
+# ($SEER_JAX_CLIP_VOCAB) beside them; see experiments/gpu/README.md.
 set -u
 : "${OUT:?set OUT}"
 WORK=${WORK:-/tmp/playtable_e2e}
@@ -34,6 +35,10 @@ export PYTHONPATH=$PWD${PYTHONPATH:+:$PYTHONPATH}
 cli() { python -m seer_jax.cli "$@"; }
 mkdir -p "$OUT" "$WORK"
 task_args=(); [ "$TASKS" = all ] || task_args=(--tasks "$TASKS")
+
+# What training and evaluation need, checked before the data build (7 minutes at the GPU sizes) starts.
+python -c "import tensorflow_datasets, mujoco.mjx; from seer_jax.model.tokenizer import find_vocab; find_vocab()" \
+  || { echo "missing: tensorflow-datasets, mujoco-mjx, or the CLIP BPE file (\$SEER_JAX_CLIP_VOCAB)"; exit 1; }
 
 if [ ! -f "$WORK/data/build_sim.json" ]; then
   cli data build-sim --variants A,B,C --episodes-per-task "$EPISODES" --play-episodes "$PLAY_EPISODES" \
