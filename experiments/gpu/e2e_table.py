@@ -88,7 +88,8 @@ def plot_losses(runs: list[str], runs_dir: str, path: str) -> None:
         ax.set_title(key)
         ax.set_yscale("log")
         ax.set_xlabel("step")
-        ax.legend(fontsize=8)
+        if ax.lines:
+            ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
 

@@ -55,11 +55,12 @@ common=(model.image_size="$IMAGE_SIZE" train.batch_size="$BATCH" train.seed="$SE
 
 train_run() { # name config data steps split [overrides...]
   local name=$1 config=$2 data=$3 steps=$4 split=$5; shift 5
-  [ -d "$WORK/$name/checkpoints" ] && return 0
+  [ -f "$WORK/$name/.done" ] && return 0
   rm -rf "$WORK/$name"
   cli train --config "$config" --out "$WORK/$name" --train-split "$split" --no-progress --no-tensorboard \
     data.datasets="$data" train.total_steps="$steps" train.warmup_steps=$((steps / 20 + 1)) "${common[@]}" "$@" \
     || return 1
+  touch "$WORK/$name/.done"
 }
 
 summary() {
@@ -126,7 +127,7 @@ fi
 for run in "${other_runs[@]}"; do launch "$run"; done
 if [ ${#pt_runs[@]} -gt 0 ]; then
   wait "$pretrain_pid"
-  [ -d "$WORK/pretrain/checkpoints" ] || { echo "pretraining failed: no fine-tunes from it"; pt_runs=(); }
+  [ -f "$WORK/pretrain/.done" ] || { echo "pretraining failed: no fine-tunes from it"; pt_runs=(); }
 fi
 for run in "${pt_runs[@]}"; do launch "$run"; done
 wait
