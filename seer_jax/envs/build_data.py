@@ -184,9 +184,11 @@ def build_dataset(out_dir: str | os.PathLike, variants=("A", "B", "C"), episodes
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     feats = features(image_size)
-    builders = {v: _Builder(v, image_size, num_envs, render_backend, expert) for v in variants}
+    # No more worlds than a variant's largest batch needs: the rest would be stepped and rendered for nothing.
+    worlds = min(num_envs, max(len(tasks) * episodes_per_task, -(-play_episodes // len(variants))))
+    builders = {v: _Builder(v, image_size, worlds, render_backend, expert) for v in variants}
     stats: Counter = Counter()
-    result: dict = {"variants": variants, "image_size": image_size, "seed": seed}
+    result: dict = {"variants": variants, "image_size": image_size, "seed": seed, "worlds": worlds}
     if episodes_per_task:
         per_variant = [t for t in tasks for _ in range(episodes_per_task)]
         bar = tqdm(total=len(per_variant) * len(variants), desc="demos", unit="ep", disable=not progress)
@@ -240,7 +242,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="TFDS data dir to write into")
     p.add_argument("--image-size", type=int, default=128)
     p.add_argument("--tasks", help="comma-separated subset of tasks (default: all)")
-    p.add_argument("--num-envs", type=int, default=32, help="worlds simulated together")
+    p.add_argument("--num-envs", type=int, default=32, help="worlds simulated together (at most what one variant needs)")
     p.add_argument("--render", default="auto", choices=("auto", "warp", "mujoco"))
     p.add_argument("--expert-noise", type=float, default=0.05, help="std of the experts' action noise")
     p.add_argument("--expert-speed", type=float, default=1.0)

@@ -11,6 +11,7 @@ def test_build_small_dataset(tmp_path):
                       play_steps=12, tasks=["turn_on_led", "open_drawer"], render_backend="mujoco",
                       progress=False)
     assert r["demos"]["succeeded"] == 2
+    assert r["worlds"] == 2  # 2 demonstrations (and 2 play episodes) per variant: no idle worlds of the 4
     from data_pipelines.tf_setup import tfds
 
     demos = list(tfds.builder_from_directory(r["demos_dir"]).as_dataset(split="train"))
