@@ -242,7 +242,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="TFDS data dir to write into")
     p.add_argument("--image-size", type=int, default=128)
     p.add_argument("--tasks", help="comma-separated subset of tasks (default: all)")
-    p.add_argument("--num-envs", type=int, default=32, help="worlds simulated together (at most what one variant needs)")
+    p.add_argument("--num-envs", type=int, default=32,
+                   help="worlds simulated together (at most what one variant needs)")
     p.add_argument("--render", default="auto", choices=("auto", "warp", "mujoco"))
     p.add_argument("--expert-noise", type=float, default=0.05, help="std of the experts' action noise")
     p.add_argument("--expert-speed", type=float, default=1.0)
