@@ -21,7 +21,8 @@
 # The vision encoder is the preset's small MAE-shaped ViT trained with everything else (no pretrained MAE
 # weights can be fetched).
 # Sizes (environment): EPISODES per task and variant, PLAY_EPISODES, IMAGE_SIZE, STEPS, PRETRAIN_STEPS,
-# BATCH, CHAINS, NUM_ENVS, TASKS (comma-separated or all), SEED, JOBS (runs at a time).
+# BATCH, CHAINS, NUM_ENVS, TASKS (comma-separated or all), SEED (data, chains; and training unless
+# TRAIN_SEED), TRAIN_SEED, JOBS (runs at a time).
 # On the GPU machine: TensorFlow (RLDS), mujoco and warp-lang travel in the bundle, and the CLIP BPE file
 # ($SEER_JAX_CLIP_VOCAB) beside them; see experiments/gpu/README.md.
 set -u
@@ -30,6 +31,7 @@ WORK=${WORK:-/tmp/playtable_e2e}
 export EPISODES=${EPISODES:-20} PLAY_EPISODES=${PLAY_EPISODES:-96} IMAGE_SIZE=${IMAGE_SIZE:-64}
 export STEPS=${STEPS:-3000} PRETRAIN_STEPS=${PRETRAIN_STEPS:-3000} BATCH=${BATCH:-64}
 export CHAINS=${CHAINS:-1000} NUM_ENVS=${NUM_ENVS:-256} TASKS=${TASKS:-all} SEED=${SEED:-0} JOBS=${JOBS:-1}
+export TRAIN_SEED=${TRAIN_SEED:-$SEED}
 RUNS=("$@"); [ ${#RUNS[@]} -gt 0 ] || RUNS=(full bc noinvfrs full_pt full_10 full_pt_10)
 export PYTHONPATH=$PWD${PYTHONPATH:+:$PYTHONPATH}
 cli() { python -m seer_jax.cli "$@"; }
@@ -51,7 +53,8 @@ DEMOS=$(field demos_dir) PLAY=$(field play_dir)
 # the first tenth of each third of the split (boundaries off by the rare failed demonstration).
 tenth() { python -c "import json,sys; n=json.load(open(sys.argv[1]))['demos']['succeeded']; t=n//3; k=max(1,round(t/10))
 print('+'.join(f'train[{i*t}:{i*t+k}]' for i in range(3)))" "$WORK/data/build_sim.json"; }
-common=(model.image_size="$IMAGE_SIZE" train.batch_size="$BATCH" train.seed="$SEED" train.checkpoint_every=100000)
+common=(model.image_size="$IMAGE_SIZE" train.batch_size="$BATCH" train.seed="$TRAIN_SEED"
+        train.checkpoint_every=100000)
 
 train_run() { # name config data steps split [overrides...]
   local name=$1 config=$2 data=$3 steps=$4 split=$5; shift 5
@@ -78,7 +81,7 @@ for f in sorted(work.glob("eval_*.json")):
                                               "variant", "seed", "max_steps", "tasks", "image_size",
                                               "render_backend", "wall_s", "per_task", "completed")}
 sizes = {k: os.environ.get(k) for k in ("EPISODES", "PLAY_EPISODES", "IMAGE_SIZE", "STEPS", "PRETRAIN_STEPS",
-                                        "BATCH", "CHAINS", "NUM_ENVS", "TASKS", "SEED", "JOBS")}
+                                        "BATCH", "CHAINS", "NUM_ENVS", "TASKS", "SEED", "TRAIN_SEED", "JOBS")}
 (out / "e2e_summary.json").write_text(json.dumps({**environment(), "sizes": sizes, "runs": rows}, indent=1))
 print(json.dumps({k: (v['avg_len'], v['avg_len_ci95']) for k, v in rows.items()}))
 EOF
