@@ -316,15 +316,19 @@ def run_flops(args) -> int:
     return 0
 
 
-def _common(p: argparse.ArgumentParser, batch_size: int) -> None:
+def _config_args(p: argparse.ArgumentParser, batch_size: int) -> None:
     p.add_argument("--preset", default="seer")
     p.add_argument("--batch-size", type=int, default=batch_size)
-    p.add_argument("--steps", type=int, default=20, help="timed steps (median reported; at least 20)")
-    p.add_argument("--warmup", type=int, default=3)
     p.add_argument("--attention", choices=("xla", "cudnn"))
-    p.add_argument("--allow-few-steps", action="store_true", help="permit fewer than 20 timed steps (smoke tests)")
     p.add_argument("--out", help="write the JSON result here")
     p.add_argument("override", nargs="*", help="config overrides section.field=value")
+
+
+def _common(p: argparse.ArgumentParser, batch_size: int) -> None:
+    _config_args(p, batch_size)
+    p.add_argument("--steps", type=int, default=20, help="timed steps (median reported; at least 20)")
+    p.add_argument("--warmup", type=int, default=3)
+    p.add_argument("--allow-few-steps", action="store_true", help="permit fewer than 20 timed steps (smoke tests)")
 
 
 def register(subparsers, name: str, help_text: str) -> None:
@@ -337,12 +341,8 @@ def register(subparsers, name: str, help_text: str) -> None:
     t.add_argument("--peak-tflops", type=float, help="device peak for MFU (default: known cards)")
     t.set_defaults(func=run_train)
     f = sub.add_parser("flops", help="FLOPs of one train step, counted on its HLO lowered for CPU (nothing runs)")
-    f.add_argument("--preset", default="seer")
-    f.add_argument("--batch-size", type=int, default=16)
-    f.add_argument("--attention", choices=("xla", "cudnn"))
+    _config_args(f, batch_size=16)
     f.add_argument("--frozen-features", action="store_true", help="the frozen-feature step (no MAE forward)")
-    f.add_argument("--out", help="write the JSON result here")
-    f.add_argument("override", nargs="*", help="config overrides section.field=value")
     f.set_defaults(func=run_flops)
     i = sub.add_parser("infer", help="policy control-step latency (warm-up >= K steps; model.* overrides apply)")
     _common(i, batch_size=1)
