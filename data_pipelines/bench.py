@@ -16,7 +16,6 @@ import json
 import os
 import platform
 import shutil
-import subprocess
 import tempfile
 import time
 from dataclasses import replace
@@ -42,15 +41,11 @@ def _cpu_model() -> str:
     return platform.processor() or "unknown"
 
 
-def _git_commit() -> str:
-    try:
-        root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-        out = subprocess.run(["git", "-C", root, "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10)
-        dirty = subprocess.run(["git", "-C", root, "status", "--porcelain", "--", "data_pipelines"],
-                               capture_output=True, text=True, timeout=10).stdout.strip()
-        return out.stdout.strip() + ("+dirty(data_pipelines)" if dirty else "") if out.returncode == 0 else "unknown"
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
+def _source_commit() -> str:
+    from seer_jax.bench import source_commit
+
+    commit, dirty = source_commit()
+    return commit + ("+dirty" if dirty else "")
 
 
 def _config(args):
@@ -128,7 +123,7 @@ def run(args) -> dict:
                    "shuffle_buffer": args.shuffle_buffer, "rgb_pad": cfg.data.rgb_pad,
                    "gripper_pad": cfg.data.gripper_pad, "shift_mode": cfg.data.shift_mode,
                    "normalization": cfg.data.normalization},
-        "git_commit": _git_commit(),
+        "git_commit": _source_commit(),
         "result": result,
     }
     if args.out:

@@ -35,24 +35,30 @@ from seer_jax.config import Config, get_preset, override, to_dict
 PEAK_TFLOPS = {"H100": 790.0, "H200": 790.0}
 
 
+def source_commit() -> tuple[str, bool]:
+    """(commit, dirty) of the code that runs. A copy of the tree made elsewhere (the GPU machine's) may carry
+    no .git, or a stale one: the commit it was made from, passed in as SEER_JAX_COMMIT, wins."""
+    commit = os.environ.get("SEER_JAX_COMMIT")
+    if commit:
+        return commit, False
+    here = Path(__file__).resolve().parent
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True,
+                                cwd=here, timeout=10).stdout.strip()
+        dirty = bool(subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
+                                    capture_output=True, text=True, cwd=here, timeout=10).stdout.strip())
+    except (OSError, subprocess.SubprocessError):
+        return "unknown", False
+    return commit, dirty
+
+
 def environment() -> dict:
     """Device, versions and commit for a results JSON."""
     import flax
     import optax
 
     dev = jax.devices()[0]
-    # A copy of the tree made elsewhere (the GPU machine's) may carry no .git, or a stale one: the commit it
-    # was made from, passed in, wins.
-    commit, dirty = os.environ.get("SEER_JAX_COMMIT"), False
-    if not commit:
-        try:
-            here = Path(__file__).resolve().parent
-            commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True,
-                                    cwd=here).stdout.strip()
-            dirty = bool(subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
-                                        capture_output=True, text=True, cwd=here).stdout.strip())
-        except (OSError, subprocess.CalledProcessError):
-            commit = "unknown"
+    commit, dirty = source_commit()
     return {
         "device": getattr(dev, "device_kind", dev.platform), "platform": dev.platform,
         "num_devices": jax.device_count(), "num_processes": jax.process_count(),

@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import datetime as _dt
 import json
-import subprocess
 from pathlib import Path
 from typing import Mapping, Sequence
 
@@ -30,6 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import seer_jax
+from seer_jax.bench import source_commit
 from seer_jax.config import Config, get_preset, to_json
 from seer_jax.policy import init_cache, jitted_step, jitted_text, norm_arrays, warn_if_no_stats
 from seer_jax.serve.runtime import FORMAT
@@ -60,15 +60,6 @@ def _inputs_spec(cfg, n: int, camera_shapes: Mapping[str, tuple[int, int]]) -> d
             "state": jax.ShapeDtypeStruct((n, m.state_dim), jnp.float32),
             "text": jax.ShapeDtypeStruct((n, m.text_embed_dim), jnp.float32),
             "reset": jax.ShapeDtypeStruct((n,), jnp.bool_)}
-
-
-def _git_commit() -> str | None:
-    try:
-        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).parent, capture_output=True, text=True,
-                             timeout=10)
-    except (OSError, subprocess.TimeoutExpired):
-        return None
-    return out.stdout.strip() or None
 
 
 def export_policy(params, config: Config, out_dir, *, norm_stats: Mapping | None = None,
@@ -143,7 +134,7 @@ def export_policy(params, config: Config, out_dir, *, norm_stats: Mapping | None
     manifest = {
         "format": FORMAT,
         "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
-        "versions": {"seer_jax": seer_jax.__version__, "jax": jax.__version__, "git_commit": _git_commit()},
+        "versions": {"seer_jax": seer_jax.__version__, "jax": jax.__version__, "git_commit": source_commit()[0]},
         "platforms": list(platforms) if platforms else [jax.default_backend()],
         "source": dict(source or {}),
         "config_name": config.name,

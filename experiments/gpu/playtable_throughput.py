@@ -21,7 +21,6 @@ os.environ.setdefault("XLA_PYTHON_CLIENT_MEM_FRACTION", "0.45")  # leave room fo
 import argparse  # noqa: E402
 import json  # noqa: E402
 import platform  # noqa: E402
-import subprocess  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 import traceback  # noqa: E402
@@ -32,14 +31,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
-
-
-def _commit() -> str:
-    try:
-        return subprocess.check_output(["git", "rev-parse", "HEAD"], cwd=Path(__file__).parent,
-                                       stderr=subprocess.DEVNULL).decode().strip()
-    except Exception:  # not a git checkout (copied tree)
-        return "unknown"
 
 
 def _codes(n: int, seed: int) -> np.ndarray:
@@ -97,6 +88,7 @@ def main() -> int:
     out.parent.mkdir(parents=True, exist_ok=True)
     import mujoco
 
+    from seer_jax.bench import source_commit
     from seer_jax.envs.env import PlayTableEnv
     from seer_jax.envs.render import warp_available
     from seer_jax.envs.scene import SUBSTEPS, TIMESTEP
@@ -104,7 +96,7 @@ def main() -> int:
     res: dict = {
         "device": str(jax.devices()[0].device_kind), "platform": jax.devices()[0].platform,
         "jax": jax.__version__, "mujoco": mujoco.__version__, "python": platform.python_version(),
-        "warp_available": warp_available(), "mujoco_gl": os.environ.get("MUJOCO_GL"), "git_commit": _commit(),
+        "warp_available": warp_available(), "mujoco_gl": os.environ.get("MUJOCO_GL"), "git_commit": source_commit()[0],
         "config": {"variant": args.variant, "timestep": TIMESTEP, "substeps": SUBSTEPS, "cameras": 2,
                    "budget_s": args.budget_s},
         "physics": [], "render": [], "skipped": [], "errors": [],
