@@ -6,7 +6,8 @@
 #     .whl/ (mujoco, mujoco-mjx, tfds and the TensorFlow dependencies the GPU image lacks, websockets) and
 #     the two big wheels, trimmed and xz-compressed: TensorFlow without its C++ headers (259 -> 131 MB),
 #     warp-lang without its CPU compiler (warp-clang.so) and examples (149 -> 80 MB). One tar (259 MB),
-#     split into equal parts of at most 65 MB (4) under the ignored folders .carry1/ .carry2/ ...
+#     split into equal parts under the ignored folders .carry1/ .carry2/ ..., each small enough to travel
+#     with the checkout and `.gl` in one call (5 parts of 52 MB with a 2.3 MB checkout)
 # There, one call per part, carrying .carryI (files outside the checkout survive while the machine is warm):
 #   bash experiments/gpu/bundle.sh stash I        (copies the part into /tmp/stage)
 # and, in the call after the last part:
@@ -26,10 +27,12 @@ case ${1:-} in
     tar cf - -C "$tmp/warp" . | xz -9 -T0 > "$tmp/bundle/warp.tar.xz"
     cp -r .whl "$tmp/bundle/whl"
     rm -rf .carry[0-9]*
-    # Equal parts of at most 65 MB: with the checkout (about 1.3 MB) and `.gl`, each call stays in 64 MiB.
+    # A call carries 64 MiB in all: the checkout's tracked files, `.gl` and one part, with 1 MiB to spare.
     tar cf "$tmp/bundle.tar" -C "$tmp/bundle" .
     size=$(stat -c %s "$tmp/bundle.tar")
-    (cd "$tmp" && split -n $(( (size + 64999999) / 65000000 )) bundle.tar part_ && rm bundle.tar)
+    tree=$(git ls-files -z | xargs -0 du -cb | tail -1 | cut -f1)
+    part=$(( 64 * 1048576 - tree - $(du -sb .gl | cut -f1) - 1048576 ))
+    (cd "$tmp" && split -n $(( (size + part - 1) / part )) bundle.tar part_ && rm bundle.tar)
     i=0
     for p in "$tmp"/part_*; do
       i=$((i + 1)); mkdir -p ".carry$i"; mv "$p" ".carry$i/"
