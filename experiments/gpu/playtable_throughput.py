@@ -81,6 +81,7 @@ def main() -> int:
     ap.add_argument("--variant", default="D")
     ap.add_argument("--worlds", default="256,1024")
     ap.add_argument("--sizes", default="128,224")
+    ap.add_argument("--backends", default="warp,mujoco", help="render backends to try, of warp,mujoco")
     args = ap.parse_args()
     t0 = time.perf_counter()
     out = Path(args.out) if args.out else Path(os.environ["OUT"]) / "playtable_throughput.json" \
@@ -116,7 +117,9 @@ def main() -> int:
     env = PlayTableEnv(args.variant)
     worlds = [int(w) for w in args.worlds.split(",")]
     sizes = [int(s) for s in args.sizes.split(",")]
-    backends = (["warp"] if warp_available() else []) + ["mujoco"]
+    backends = [b for b in args.backends.split(",") if b != "warp" or warp_available()]
+    if "warp" in args.backends.split(",") and not warp_available():
+        res["skipped"].append({"what": "warp", "why": "warp-lang does not import"})
     for n in worlds:
         if left() < 20:
             res["skipped"].append({"what": f"physics+render {n} worlds", "why": "time budget"})
