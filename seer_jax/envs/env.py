@@ -134,6 +134,7 @@ class PlayTableEnv:
         self.scene_state = jax.jit(jax.vmap(self._scene_one))
         self.observe = jax.jit(jax.vmap(self._observe_one))
         self.success_all = jax.jit(jax.vmap(self._success_all))
+        self.finite = jax.jit(jax.vmap(self._finite_one))
 
     # ------------------------------------------------------------------ reset
     def _reset_one(self, key: jax.Array, codes: jax.Array) -> EnvState:
@@ -233,6 +234,11 @@ class PlayTableEnv:
         return EnvState(data=d, target=target, grip=grip, led=led, latched=latched, t=state.t + 1)
 
     # ------------------------------------------------------------------ reading the state
+    @staticmethod
+    def _finite_one(state: EnvState) -> jax.Array:
+        """False where the simulation diverged (a non-finite position or velocity)."""
+        return jnp.isfinite(state.data.qpos).all() & jnp.isfinite(state.data.qvel).all()
+
     def _scene_one(self, state: EnvState) -> SceneState:
         L, d = self.layout, state.data
         q = d.qpos

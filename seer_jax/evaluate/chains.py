@@ -128,6 +128,7 @@ def evaluate_chains(policy, variant: str = "D", num_chains: int = 1000, num_envs
     gif_paths: list[str] = []
     completed = np.zeros(num_chains, np.int64)
     chain_steps = np.zeros(num_chains, np.int64)
+    diverged = np.zeros(num_chains, bool)  # the chain's simulation diverged (it failed there)
     tids = np.array([[task_id(t) for t in c] for _, c in chains], np.int32)
     bar = tqdm(total=num_chains, desc=f"chains ({variant})", unit="chain", disable=not progress)
     t_start = time.time()
@@ -160,13 +161,22 @@ def evaluate_chains(policy, variant: str = "D", num_chains: int = 1000, num_envs
             actions = np.asarray(policy.step(obs), np.float32)
             if actions.shape != (n, 7):
                 raise ValueError(f"policy returned actions of shape {actions.shape}, expected ({n}, 7)")
-            state = env.step(state, jnp.asarray(actions))
+            stepped = env.step(state, jnp.asarray(actions))
+            # A world whose simulation diverged keeps its last finite state, so that the policy never sees
+            # NaN; a chain running in it fails its subtask there, and is counted.
+            finite = np.asarray(env.finite(stepped))
+            if not finite.all():
+                keep = jnp.asarray(~finite)
+                stepped = jax.tree_util.tree_map(
+                    lambda new, old: jnp.where(keep.reshape((-1,) + (1,) * (new.ndim - 1)), old, new), stepped, state)
+                diverged[idx[alive & ~finite & real]] = True
+            state = stepped
             scene = env.scene_state(state)
             t += 1
             used += alive
             total_steps += int(alive.sum())
-            ok = np.asarray(env.success_all(start, scene))[np.arange(n), cur] & alive
-            fail = alive & ~ok & (t >= max_steps)
+            ok = np.asarray(env.success_all(start, scene))[np.arange(n), cur] & alive & finite
+            fail = alive & ~ok & ((t >= max_steps) | ~finite)
             k = np.where(ok, k + 1, k)
             finished = ok & (k >= CHAIN_LENGTH)
             alive &= ~(fail | finished)
@@ -191,6 +201,7 @@ def evaluate_chains(policy, variant: str = "D", num_chains: int = 1000, num_envs
         "render_backend": renderer.name if renderer is not None else None,
         "policy": type(policy).__name__, "wall_s": elapsed, "env_steps": total_steps,
         "completed": completed.tolist(), "chain_steps": chain_steps.tolist(),
+        "diverged": int(diverged.sum()), "diverged_chains": np.flatnonzero(diverged).tolist(),
         "chains": [{"init": s0, "tasks": c} for s0, c in chains],
     })
     if out:

@@ -29,7 +29,8 @@ def _sim(args: argparse.Namespace) -> int:
                         tasks=tasks)
     lo, hi = m["avg_len_ci95"]
     print(json.dumps({"avg_len": m["avg_len"], "avg_len_ci95": [lo, hi], "success_at_length": m["success_at_length"],
-                      "num_chains": m["num_chains"], "wall_s": round(m["wall_s"], 1)}, indent=2))
+                      "num_chains": m["num_chains"], "diverged": m["diverged"], "wall_s": round(m["wall_s"], 1)},
+                     indent=2))
     return 0
 
 

@@ -93,6 +93,41 @@ def test_chain_aborts_at_first_failure():
     assert m["success_at_length"]["2"] == 0.0
 
 
+class DivergingEnv:
+    """The playtable, except that world 1's simulation turns to NaN at its 5th step."""
+
+    def __init__(self, env):
+        self.env, self.steps = env, 0
+
+    def __getattr__(self, name):
+        return getattr(self.env, name)
+
+    def step(self, state, actions):
+        import jax.numpy as jnp
+
+        state = self.env.step(state, actions)
+        self.steps += 1
+        if self.steps == 5:
+            state = state.replace(data=state.data.replace(qpos=state.data.qpos.at[1, 0].set(jnp.nan)))
+        return state
+
+
+class FiniteOnly(NoopPolicy):
+    """A no-op policy that fails, as the model's input checks do, on a non-finite observation."""
+
+    def step(self, obs):
+        assert np.isfinite(obs["state"]).all(), "the policy was given a diverged world's state"
+        return super().step(obs)
+
+
+def test_diverged_world_fails_its_chain_and_is_counted():
+    env = DivergingEnv(get_env("A"))
+    m = evaluate_chains(FiniteOnly(), "A", num_chains=3, num_envs=3, max_steps=12, env=env, progress=False)
+    assert m["diverged"] == 1 and m["diverged_chains"] == [1]
+    # the diverged chain stops there; the others run their full subtask
+    assert m["chain_steps"] == [12, 5, 12] and m["completed"] == [0, 0, 0]
+
+
 def test_noop_is_the_floor(tmp_path):
     env = get_env("A")
     m = evaluate_chains(NoopPolicy(), "A", num_chains=4, num_envs=4, max_steps=30, env=env, progress=False,
