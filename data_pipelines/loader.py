@@ -33,6 +33,7 @@ import json
 import math
 import os
 import queue
+import sys
 import threading
 from concurrent.futures import ThreadPoolExecutor
 
@@ -47,6 +48,30 @@ from data_pipelines.pool import WindowPool
 from data_pipelines.windows import WindowSpec, action_chunks, frame_indices, window_instructions
 
 STATE_FORMAT = "seer-jax/loader-state/1"
+
+
+class ImageBuffers:
+    """The big uint8 arrays of each batch, reused once nothing outside holds them.
+
+    A fresh 1 GiB batch array costs a page fault for every 4 KiB its filling threads first touch, and those
+    faults contend: at B=256, K=10 and 224 px that capped batch assembly near 1,000 windows/s on 16 cores.
+    A buffer goes back into use only when no reference to it (or to a view of it, or to a jax array sharing
+    its memory) is left outside this pool, so a batch the consumer keeps is never overwritten.
+    """
+
+    def __init__(self, capacity: int):
+        self.capacity = capacity
+        self._arrays: list[np.ndarray] = []
+        probe = [np.empty(1)]
+        self._free_refs = max(sys.getrefcount(a) for a in probe)  # the list slot, the loop name, the argument
+
+    def get(self, shape: tuple, dtype) -> np.ndarray:
+        for a in self._arrays:
+            if sys.getrefcount(a) <= self._free_refs and a.shape == shape and a.dtype == dtype:
+                return a
+        a = np.empty(shape, dtype)
+        self._arrays = [*self._arrays[1 - self.capacity:], a] if self.capacity > 1 else [a]
+        return a
 
 
 def check_window(config) -> WindowSpec:
@@ -93,6 +118,8 @@ class SeerIterator:
         self._mix_rng = np.random.default_rng([seed, process_index, 2])
         self._batch_index = 0
         self._prefetch = max(1, prefetch)
+        # in use at once: the queue's batches, the one being put, the one being built, the consumer's
+        self._buffers = ImageBuffers(self._prefetch + 4)
         self._state = self._snapshot()
         self._thread = None
         self._start()
@@ -198,9 +225,9 @@ class SeerIterator:
         if self.features:
             shape, dtype = self.features
             images = {"vision_features": np.empty((B, self.seq_len, *shape), dtype),
-                      "foresight_frames": np.empty((B, w.supervised, 2, S, S, 3), np.uint8)}
+                      "foresight_frames": self._buffers.get((B, w.supervised, 2, S, S, 3), np.uint8)}
         else:
-            images = {"frames": np.empty((B, L, 2, S, S, 3), np.uint8)}
+            images = {"frames": self._buffers.get((B, L, 2, S, S, 3), np.uint8)}
         out = {
             **images,
             "frame_mask": np.empty((B, L), bool),

@@ -136,3 +136,32 @@ def test_hosts_read_disjoint_episodes(tmp_path, tiny):
     assert seen[0] <= {0, 2} and seen[1] <= {1, 3}
     with pytest.raises(ValueError, match="not divisible"):
         make_iterator(cfg, batch_size=7, process_index=0, process_count=2)
+
+
+def test_batch_buffers_come_back_only_once_released(droid_dir, tiny):
+    import weakref
+
+    cfg = tiny(datasets=(droid_dir,))
+    it = make_iterator(cfg, batch_size=8, process_index=0, process_count=1, seed=1)
+    kept = next(it)
+    kept_copy = kept["frames"].copy()
+    view = next(it)["frames"][2:]  # a view holds its batch's buffer too
+    view_copy = view.copy()
+    refs, frames, reused = [], [], 0
+    for _ in range(12):
+        f = next(it)["frames"]
+        reused += any(r() is f for r in refs)
+        refs.append(weakref.ref(f))
+        frames.append(f.copy())
+        del f  # released: its buffer may be filled again
+    assert reused > 0, "no released buffer was reused"
+    np.testing.assert_array_equal(kept["frames"], kept_copy)
+    np.testing.assert_array_equal(view, view_copy)
+    # the same batches as an iterator whose batches are all kept (so every one is a fresh array)
+    other = make_iterator(cfg, batch_size=8, process_index=0, process_count=1, seed=1)
+    held = [next(other) for _ in range(14)]
+    np.testing.assert_array_equal(held[0]["frames"], kept_copy)
+    for a, b in zip(frames, held[2:]):
+        np.testing.assert_array_equal(a, b["frames"])
+    it.close()
+    other.close()
