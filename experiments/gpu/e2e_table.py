@@ -1,6 +1,7 @@
-"""The end-to-end ablation table and plot from `playtable_e2e.sh`'s `e2e_summary.json`.
+"""The end-to-end ablation table and plot from `playtable_e2e.sh`'s `e2e_summary.json` (one or more).
 
-  python experiments/gpu/e2e_table.py e2e_summary.json --plot ablations.png [--losses RUNS_DIR losses.png]
+  python experiments/gpu/e2e_table.py e2e_summary.json [more.json ...] --plot ablations.png \
+      [--losses RUNS_DIR losses.png]
 
 One row per run: Avg. Len with its 95 % confidence interval (as `eval sim` reports it), and the success
 rate at chain lengths 1..5, each with a 95 % normal-approximation interval over the chains. `--losses`
@@ -96,11 +97,16 @@ def plot_losses(runs: list[str], runs_dir: str, path: str) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("summary")
+    ap.add_argument("summary", nargs="+", help="summaries whose runs make the table (a run name once only)")
     ap.add_argument("--plot", help="write the ablation plot (PNG) here")
     ap.add_argument("--losses", nargs=2, metavar=("RUNS_DIR", "PNG"), help="plot the runs' training losses")
     args = ap.parse_args()
-    runs = json.load(open(args.summary))["runs"]
+    runs: dict = {}
+    for path in args.summary:
+        new = json.load(open(path))["runs"]
+        if set(new) & set(runs):
+            raise SystemExit(f"{path}: runs {sorted(set(new) & set(runs))} are already in an earlier summary")
+        runs.update(new)
     print(table(runs))
     if args.plot:
         plot(runs, args.plot)
