@@ -53,10 +53,11 @@ STATE_FORMAT = "seer-jax/loader-state/1"
 class ImageBuffers:
     """The big uint8 arrays of each batch, reused once nothing outside holds them.
 
-    A fresh 1 GiB batch array costs a page fault for every 4 KiB its filling threads first touch, and those
-    faults contend: at B=256, K=10 and 224 px that capped batch assembly near 1,000 windows/s on 16 cores.
-    A buffer goes back into use only when no reference to it (or to a view of it, or to a jax array sharing
-    its memory) is left outside this pool, so a batch the consumer keeps is never overwritten.
+    A fresh batch array (1 GiB at B=256, L=13, 224 px) costs a page fault for every 4 KiB its filling threads
+    first touch, and the threads contend on those faults; reuse made `bench data` 1.77x faster on 2 cores
+    (docs/data.md). A buffer goes back into use only when no reference to it (or to a view of it, or to a
+    jax array sharing its memory) is left outside this pool, so a batch the consumer keeps is never
+    overwritten.
     """
 
     def __init__(self, capacity: int):
