@@ -62,16 +62,21 @@ class ImageBuffers:
 
     def __init__(self, capacity: int):
         self.capacity = capacity
-        self._arrays: list[np.ndarray] = []
-        probe = [np.empty(1)]
-        self._free_refs = max(sys.getrefcount(a) for a in probe)  # the list slot, the loop name, the argument
+        # The first entry is held by nothing else: its reference count, read in the same loop as the
+        # others', is what "only this pool holds it" reads as on this interpreter.
+        self._arrays: list[np.ndarray] = [np.empty(0, np.uint8)]
 
     def get(self, shape: tuple, dtype) -> np.ndarray:
+        free = None
         for a in self._arrays:
-            if sys.getrefcount(a) <= self._free_refs and a.shape == shape and a.dtype == dtype:
+            refs = sys.getrefcount(a)
+            if free is None:
+                free = refs
+            elif refs <= free and a.shape == shape and a.dtype == dtype:
                 return a
         a = np.empty(shape, dtype)
-        self._arrays = [*self._arrays[1 - self.capacity:], a] if self.capacity > 1 else [a]
+        older = self._arrays[1:]
+        self._arrays = [self._arrays[0], *older[max(0, len(older) - self.capacity + 1):], a]
         return a
 
 
