@@ -160,12 +160,19 @@ class PlayTableEnv:
         jit_xy = jax.random.uniform(k[6], (3, 2), minval=-0.01, maxval=0.01)
         half = T.HALF
         drawer_y = f.drawer_y - drawer_q
+        drawer_yaw = yaws * 0.15
+        # A block in the drawer stays clear of its side walls (inner half-width DRAWER_HALF_W - 0.01) with
+        # its yawed footprint: unclamped, the outer blocks started up to 8 mm inside a wall, were shot out
+        # spinning, and could drive the simulation to NaN.
+        reach = jnp.abs(jnp.cos(drawer_yaw)) * half[:, 0] + jnp.abs(jnp.sin(drawer_yaw)) * half[:, 1]
+        room = S.DRAWER_HALF_W - 0.01 - 0.002 - reach
+        drawer_dx = jnp.clip((jnp.arange(3) - 1) * 0.07 + jit_xy[:, 0], -room, room)
         partner = codes[7]
         pos = []
         for i in range(3):
             h = half[i, 2]
             table = jnp.array([slots[i, 0], slots[i, 1], h])
-            drawer = jnp.array([f.drawer_x + (i - 1) * 0.07 + jit_xy[i, 0], drawer_y + jit_xy[i, 1] * 0.5,
+            drawer = jnp.array([f.drawer_x + drawer_dx[i], drawer_y + jit_xy[i, 1] * 0.5,
                                 S.DRAWER_FLOOR_Z + 0.002 + h])
             sl = jnp.array([f.cabinet_x - 0.14 + jit_xy[i, 0], f.cabinet_y + jit_xy[i, 1], S.SHELF_Z + h])
             sr = sl.at[0].add(0.28)
@@ -179,7 +186,7 @@ class PlayTableEnv:
             pos = pos.at[i].set(jnp.where(loc[i] == LOC_STACKED_TOP, stacked, pos[i]))
         in_shelf = (loc == LOC_SLIDER_LEFT) | (loc == LOC_SLIDER_RIGHT)
         in_drawer = loc == LOC_DRAWER
-        yaw = jnp.where(in_shelf, jnp.pi / 2 + yaws * 0.15, jnp.where(in_drawer, yaws * 0.15, yaws))
+        yaw = jnp.where(in_shelf, jnp.pi / 2 + yaws * 0.15, jnp.where(in_drawer, drawer_yaw, yaws))
         yaw = jnp.where(loc == LOC_STACKED_TOP, yaw[partner] + yaws * 0.2, yaw)
         for i in range(3):
             a = L.block_qpos[i]

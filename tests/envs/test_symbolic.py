@@ -52,3 +52,23 @@ def test_reset_realises_the_symbolic_state():
     st = env.reset(jax.random.split(jax.random.key(0), 8), codes)
     seen = observe_symbolic(env, env.scene_state(st))
     assert seen == states
+
+
+def test_reset_puts_no_block_inside_furniture():
+    # Before the drawer's walls were allowed for, a yawed outer block started up to 8 mm inside one in 12 of
+    # these 256 initial states; the contact shot it out spinning, and in a few worlds the simulation went NaN.
+    import mujoco
+
+    env = get_env("D")
+    rng = np.random.default_rng(0)
+    states = [symbolic.random_initial(rng) for _ in range(256)]
+    st = env.reset(jax.random.split(jax.random.key(1), 256), jnp.asarray(np.stack([symbolic.encode(s) for s in states])))
+    qpos = np.asarray(st.data.qpos)
+    d = mujoco.MjData(env.model)
+    worst = 0.0
+    for q in qpos:
+        d.qpos[:] = q
+        mujoco.mj_forward(env.model, d)
+        worst = min([worst, *(c.dist for c in d.contact[:d.ncon])])
+    assert worst > -0.001, f"a reset starts with {-worst * 1000:.1f} mm of penetration"
+    assert sum(s["red"] == "drawer" or s["pink"] == "drawer" for s in states) > 20  # the case was drawn
