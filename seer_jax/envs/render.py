@@ -116,6 +116,18 @@ class MujocoRenderer:
         return self._worker.render(np.asarray(qpos, np.float64), np.asarray(mocap_pos, np.float64))
 
 
+def pose_model(m):
+    """A copy of `m` whose forward pass stops at poses (kinematics, cameras, lights): the renderer needs no
+    contacts or constraint forces, and computing them only cost time and solver warnings."""
+    import copy
+
+    import mujoco
+
+    pm = copy.deepcopy(m)
+    pm.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_CONSTRAINT) | int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
+    return pm
+
+
 class WarpRenderer:
     """Batch ray-traced rendering of `num_worlds` worlds with MJX-Warp (`mjx.render`)."""
 
@@ -129,7 +141,7 @@ class WarpRenderer:
 
         warp.config.quiet = True
         self.env, self.size, self.num_worlds = env, int(size), int(num_worlds)
-        m = env.model
+        m = pose_model(env.model)
         self._mx = mjx.put_model(m, impl="warp")
         d0 = mjx.make_data(m, impl="warp", naconmax=64 * self.num_worlds, njmax=256)
         ncam = m.ncam

@@ -58,6 +58,21 @@ def test_warp_renderer_shows_the_scene():
     _check("warp")
 
 
+@pytest.mark.skipif(not warp_available(), reason="warp-lang not installed")
+@pytest.mark.slow
+def test_warp_renders_poses_alone_as_the_full_forward_pass(monkeypatch):
+    from seer_jax.envs import render
+
+    env, st = _state(led=1)
+    st = env.step(st, jnp.asarray(np.random.default_rng(0).uniform(-1, 1, (2, 7)), jnp.float32))
+    poses = render.WarpRenderer(env, SIZE, 2).render(st)
+    assert env.model.opt.disableflags == 0, "the renderer changed the physics model"
+    monkeypatch.setattr(render, "pose_model", lambda m: m)  # contacts and constraints solved too
+    full = render.WarpRenderer(env, SIZE, 2).render(st)
+    for a, b in zip(poses, full):
+        np.testing.assert_array_equal(a, b)
+
+
 def test_bad_renderer_arguments():
     env = get_env("A")
     with pytest.raises(ValueError, match="image size"):
