@@ -117,8 +117,9 @@ def main() -> int:
     env = PlayTableEnv(args.variant)
     worlds = [int(w) for w in args.worlds.split(",")]
     sizes = [int(s) for s in args.sizes.split(",")]
-    backends = [b for b in args.backends.split(",") if b != "warp" or warp_available()]
-    if "warp" in args.backends.split(",") and not warp_available():
+    asked = args.backends.split(",")
+    backends = [b for b in asked if b != "warp" or warp_available()]
+    if len(backends) < len(asked):
         res["skipped"].append({"what": "warp", "why": "warp-lang does not import"})
     for n in worlds:
         if left() < 20:

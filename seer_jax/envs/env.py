@@ -161,11 +161,10 @@ class PlayTableEnv:
         half = T.HALF
         drawer_y = f.drawer_y - drawer_q
         drawer_yaw = yaws * 0.15
-        # A block in the drawer stays clear of its side walls (inner half-width DRAWER_HALF_W - 0.01) with
-        # its yawed footprint: unclamped, the outer blocks started up to 8 mm inside a wall, were shot out
-        # spinning, and could drive the simulation to NaN.
+        # A block in the drawer keeps its yawed footprint 2 mm clear of the side walls: unclamped, the outer
+        # blocks started up to 8 mm inside a wall, were shot out spinning, and could drive the simulation to NaN.
         reach = jnp.abs(jnp.cos(drawer_yaw)) * half[:, 0] + jnp.abs(jnp.sin(drawer_yaw)) * half[:, 1]
-        room = S.DRAWER_HALF_W - 0.01 - 0.002 - reach
+        room = S.DRAWER_INNER_HALF_W - 0.002 - reach
         drawer_dx = jnp.clip((jnp.arange(3) - 1) * 0.07 + jit_xy[:, 0], -room, room)
         partner = codes[7]
         pos = []

@@ -53,6 +53,8 @@ CAB_DEPTH = 0.16
 SHELF_Z = 0.095  # top of the shelf board (the floor of the slider compartment)
 TOP_Z = 0.31  # underside of the top board
 DRAWER_HALF_W = 0.12
+DRAWER_WALL = 0.005  # half-thickness of the drawer's side walls
+DRAWER_INNER_HALF_W = DRAWER_HALF_W - 2 * DRAWER_WALL  # from the centre to a side wall's inner face
 DRAWER_FLOOR_Z = 0.015  # top of the drawer floor
 DOOR_HALF_W = 0.14
 
@@ -168,8 +170,8 @@ def build_mjcf(v: Variant) -> str:
       {_box("drawer_floor", (0, 0, DRAWER_FLOOR_Z / 2 + 0.002), (DRAWER_HALF_W, dd / 2, DRAWER_FLOOR_Z / 2), np.array(cab) * 0.8, 0, 1)}
       {_box("drawer_front", (0, -dd / 2 + 0.006, 0.042), (DRAWER_HALF_W + 0.004, 0.006, 0.038), cab, 0, 3)}
       {_box("drawer_back", (0, dd / 2 - 0.005, 0.035), (DRAWER_HALF_W, 0.005, 0.03), np.array(cab) * 0.8, 0, 1)}
-      {_box("drawer_left", (-DRAWER_HALF_W + 0.005, 0, 0.035), (0.005, dd / 2, 0.03), np.array(cab) * 0.8, 0, 1)}
-      {_box("drawer_right", (DRAWER_HALF_W - 0.005, 0, 0.035), (0.005, dd / 2, 0.03), np.array(cab) * 0.8, 0, 1)}
+      {_box("drawer_left", (-DRAWER_HALF_W + DRAWER_WALL, 0, 0.035), (DRAWER_WALL, dd / 2, 0.03), np.array(cab) * 0.8, 0, 1)}
+      {_box("drawer_right", (DRAWER_HALF_W - DRAWER_WALL, 0, 0.035), (DRAWER_WALL, dd / 2, 0.03), np.array(cab) * 0.8, 0, 1)}
       {_box("drawer_handle", (0, -dd / 2 - 0.042, 0.05), (0.06, 0.006, 0.008), hnd, 0, 2)}
       {_box("drawer_post_l", (-0.055, -dd / 2 - 0.02, 0.05), (0.005, 0.02, 0.006), hnd)}
       {_box("drawer_post_r", (0.055, -dd / 2 - 0.02, 0.05), (0.005, 0.02, 0.006), hnd)}
