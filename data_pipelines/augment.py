@@ -96,6 +96,19 @@ def draw(rng: np.random.Generator, spec: AugmentSpec, batch: int, length: int) -
     return d
 
 
+def shift_crops(out: np.ndarray, views: tuple, idx: np.ndarray, offsets: np.ndarray) -> None:
+    """One window's random-shift crops: out[i, v] = views[v][idx[i]] cropped at offsets[i, v] (top-left in
+    the padded frame) to out's S x S; a view that is None is written black. out (L, 2, S, S, 3)."""
+    S = out.shape[-2]
+    for v, images in enumerate(views):
+        if images is None:
+            out[:, v] = 0
+            continue
+        for i in range(len(idx)):
+            oy, ox = offsets[i, v]
+            out[i, v] = images[idx[i], oy:oy + S, ox:ox + S]
+
+
 def resized_crop(frames: np.ndarray, boxes: np.ndarray) -> np.ndarray:
     """(N, S, S, 3) uint8 and (N, 4) boxes -> (N, S, S, 3) uint8, bilinear (TensorFlow's crop_and_resize)."""
     from data_pipelines.tf_setup import tf

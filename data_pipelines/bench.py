@@ -53,7 +53,7 @@ def _config(args):
 
     cfg = get_preset("seer")
     model = replace(cfg.model, seq_len=args.seq_len, image_size=args.image_size)
-    data = replace(cfg.data, window=args.window, shuffle_buffer=args.shuffle_buffer)
+    data = replace(cfg.data, window=args.window, shuffle_buffer=args.shuffle_buffer, assembly=args.assembly)
     return replace(cfg, model=model, data=data)
 
 
@@ -122,7 +122,7 @@ def run(args) -> dict:
                    "seconds": args.seconds, "warmup_batches": args.warmup_batches,
                    "shuffle_buffer": args.shuffle_buffer, "rgb_pad": cfg.data.rgb_pad,
                    "gripper_pad": cfg.data.gripper_pad, "shift_mode": cfg.data.shift_mode,
-                   "normalization": cfg.data.normalization},
+                   "normalization": cfg.data.normalization, "assembly": cfg.data.assembly},
         "git_commit": _source_commit(),
         "result": result,
     }
@@ -145,7 +145,10 @@ def add_arguments(p: argparse.ArgumentParser, with_out: bool = True) -> None:
     p.add_argument("--seconds", type=float, default=30.0, help="measuring time after warm-up")
     p.add_argument("--warmup-batches", type=int, default=3)
     p.add_argument("--shuffle-buffer", type=int, default=10_000, help="pool size in frames")
-    p.add_argument("--workers", type=int, default=0, help="threads for decoding and batching (0 = all cores)")
+    p.add_argument("--workers", type=int, default=0, help="threads for decoding, and threads or processes for "
+                                                          "batching (0 = all cores)")
+    p.add_argument("--assembly", choices=("threads", "processes"), default="threads",
+                   help="who writes the crops (data.assembly)")
     p.add_argument("--data-dir", default=None, help="generate (or reuse) the set here instead of a temp dir")
     p.add_argument("--keep", action="store_true", help="keep the generated temp set")
 

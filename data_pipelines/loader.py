@@ -40,6 +40,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 
 from data_pipelines import augment as aug
+from data_pipelines.assembly import CropProcesses
 from data_pipelines import stats as stats_lib
 from data_pipelines.errors import DataError
 from data_pipelines.mixtures import get_mixture, mixture_probabilities
@@ -48,6 +49,7 @@ from data_pipelines.pool import WindowPool
 from data_pipelines.windows import WindowSpec, action_chunks, frame_indices, window_instructions
 
 STATE_FORMAT = "seer-jax/loader-state/1"
+ASSEMBLY = ("threads", "processes")
 
 
 class ImageBuffers:
@@ -57,11 +59,12 @@ class ImageBuffers:
     first touch, and the threads contend on those faults; reuse made `bench data` 1.77x faster on 2 cores
     (docs/data.md). A buffer goes back into use only when no reference to it (or to a view of it, or to a
     jax array sharing its memory) is left outside this pool, so a batch the consumer keeps is never
-    overwritten.
+    overwritten. `allocate` makes a new one (np.empty, or shared memory); `release` is told of every
+    array the pool drops.
     """
 
-    def __init__(self, capacity: int):
-        self.capacity = capacity
+    def __init__(self, capacity: int, allocate=np.empty, release=None):
+        self.capacity, self._allocate, self._release = capacity, allocate, release
         # The first entry is held by nothing else: its reference count, read in the same loop as the
         # others', is what "only this pool holds it" reads as on this interpreter.
         self._arrays: list[np.ndarray] = [np.empty(0, np.uint8)]
@@ -74,9 +77,13 @@ class ImageBuffers:
                 free = refs
             elif refs <= free and a.shape == shape and a.dtype == dtype:
                 return a
-        a = np.empty(shape, dtype)
+        a = self._allocate(shape, dtype)
         older = self._arrays[1:]
-        self._arrays = [self._arrays[0], *older[max(0, len(older) - self.capacity + 1):], a]
+        cut = max(0, len(older) - self.capacity + 1)
+        if self._release is not None:
+            for dropped in older[:cut]:
+                self._release(dropped)
+        self._arrays = [self._arrays[0], *older[cut:], a]
         return a
 
 
@@ -111,21 +118,27 @@ class SeerIterator:
         self.augment = aug.AugmentSpec(pads=(d.rgb_pad, d.gripper_pad), shift_mode=d.shift_mode,
                                        crop_scale=d.crop_scale, color_jitter=d.color_jitter, enabled=augment)
         self.features = self._feature_layout(sources, d, augment)
+        if d.assembly not in ASSEMBLY:
+            raise ValueError(f"data.assembly={d.assembly!r} is not one of {ASSEMBLY}")
+        self.num_workers = num_workers or os.cpu_count() or 1
+        # Crop processes serve pixel batches; frozen-feature batches have no crops and stay on threads.
+        self._crops = (CropProcesses(self.num_workers, batch_size, self.window.length)
+                       if d.assembly == "processes" and not self.features else None)
         sizes = [s["num_transitions"] if s else len(src) for s, src in zip(stats, sources)]
         self.probs = np.asarray(mixture_probabilities(weights, sizes) if len(sources) > 1 else [1.0])
         self.weights = weights
         self.normalizers = [Normalizer(d.normalization, src.spec.fixed_scale, s.get("action") if s else None)
                             for src, s in zip(sources, stats)]
         self.stats = stats
-        self.pools = [WindowPool(src, self.window, math.ceil(d.shuffle_buffer * p), seed * 1009 + i)
+        self.pools = [WindowPool(src, self.window, math.ceil(d.shuffle_buffer * p), seed * 1009 + i, self._crops)
                       for i, (src, p) in enumerate(zip(sources, self.probs))]
-        self.num_workers = num_workers or os.cpu_count() or 1
         self._executor = ThreadPoolExecutor(self.num_workers, thread_name_prefix="seer-batch")
         self._mix_rng = np.random.default_rng([seed, process_index, 2])
         self._batch_index = 0
         self._prefetch = max(1, prefetch)
         # in use at once: the queue's batches, the one being put, the one being built, the consumer's
-        self._buffers = ImageBuffers(self._prefetch + 4)
+        self._buffers = (ImageBuffers(self._prefetch + 4, self._crops.empty, self._crops.leave) if self._crops
+                         else ImageBuffers(self._prefetch + 4))
         self._state = self._snapshot()
         self._thread = None
         self._start()
@@ -173,14 +186,17 @@ class SeerIterator:
         choice = self._mix_rng.choice(len(self.pools), size=self.batch_size, p=self.probs)
         return [(int(c), *self.pools[c].draw()) for c in choice]
 
-    def _fill(self, out: dict, b: int, ds: int, traj, start: int, draw: aug.AugmentDraw, lang_u: float) -> None:
+    def _fill(self, out: dict, b: int, ds: int, traj, start: int, draw: aug.AugmentDraw, lang_u: float,
+              frames: bool = True) -> None:
+        """Window b of the batch; frames=False leaves its pixels to the crop processes."""
         L, t = self.window.length, len(traj)
         idx, real = frame_indices(start, t, L)
         out["frame_mask"][b] = real
         if self.features:
             self._fill_features(out, b, traj, idx)
-        else:
-            self._fill_frames(out["frames"][b], b, traj, idx, draw)
+        elif frames:
+            aug.shift_crops(out["frames"][b], (traj.primary, traj.wrist), idx, draw.offsets[b])
+            self._augment_frames(out["frames"][b], b, draw)
         state = traj.state[idx]
         if self.gripper_width:
             if traj.fingers is None:
@@ -198,15 +214,9 @@ class SeerIterator:
         else:
             out["instruction"][b] = self.language
 
-    def _fill_frames(self, frames, b: int, traj, idx, draw: aug.AugmentDraw) -> None:
+    def _augment_frames(self, frames, b: int, draw: aug.AugmentDraw) -> None:
+        """The optional resized crop and colour jitter of window b, after its random-shift crops."""
         S = self.size
-        for v, images in enumerate((traj.primary, traj.wrist)):
-            if images is None:
-                frames[:, v] = 0
-                continue
-            for i in range(len(idx)):
-                oy, ox = draw.offsets[b, i, v]
-                frames[i, v] = images[idx[i], oy:oy + S, ox:ox + S]
         if draw.crop_boxes is not None:
             flat = frames.reshape(-1, S, S, 3)
             flat[:] = aug.resized_crop(flat, draw.crop_boxes[b].reshape(-1, 4))
@@ -244,13 +254,23 @@ class SeerIterator:
         }
         chunk = max(1, math.ceil(B / self.num_workers))
 
-        def work(lo):
-            for b in range(lo, min(lo + chunk, B)):
-                ds, traj, start = windows[b]
-                self._fill(out, b, ds, traj, start, draw, float(lang_u[b]))
+        def in_threads(fn):
+            for f in [self._executor.submit(lambda lo: [fn(b) for b in range(lo, min(lo + chunk, B))], lo)
+                      for lo in range(0, B, chunk)]:
+                f.result()
 
-        for f in [self._executor.submit(work, lo) for lo in range(0, B, chunk)]:
-            f.result()
+        if self._crops is None:
+            in_threads(lambda b: self._fill(out, b, *windows[b], draw, float(lang_u[b])))
+        else:
+            busy = self._crops.submit(out["frames"], [(traj, frame_indices(start, len(traj), L)[0])
+                                                      for _, traj, start in windows], draw.offsets)
+            try:
+                for b, (ds, traj, start) in enumerate(windows):
+                    self._fill(out, b, ds, traj, start, draw, float(lang_u[b]), frames=False)
+            finally:
+                self._crops.wait(busy)
+            if draw.crop_boxes is not None or draw.jitter is not None:
+                in_threads(lambda b: self._augment_frames(out["frames"][b], b, draw))
         out["instruction"] = out["instruction"].astype(str)
         self._batch_index += 1
         return out
@@ -324,6 +344,8 @@ class SeerIterator:
         self._executor.shutdown(wait=True)
         for pool in self.pools:
             pool.close()
+        if self._crops is not None:
+            self._crops.close()
 
     def __iter__(self):
         return self

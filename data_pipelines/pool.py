@@ -9,6 +9,9 @@ each frame once serves all the windows that contain it.
 `state()` is JSON-able: the epoch and cursor of the next episode, the pool's members (epoch, position,
 windows drawn) and the generator state. `restore()` re-reads the members and continues from the cursor,
 so the resumed sequence of windows is the same. Filtered and skipped episodes are counted in `counts`.
+
+An optional `store` (`assembly.CropProcesses`) sees every trajectory enter the pool (`store.enter(traj)`
+returns the one the pool keeps) and leave it (`store.leave(traj)`), on every path: drawn out, restore, close.
 """
 
 from __future__ import annotations
@@ -43,10 +46,12 @@ def _new_counts() -> dict:
 
 
 class WindowPool:
-    def __init__(self, source, window: WindowSpec, capacity: int, seed: int):
+    def __init__(self, source, window: WindowSpec, capacity: int, seed: int, store=None):
         if len(source) == 0:
             raise DataError(source.name, None, None, "no episodes for this process")
         self.source, self.window, self.capacity, self.seed = source, window, max(1, capacity), seed
+        self.store = store
+        self.entries: list[_Entry] = []
         self._start(epoch=0, cursor=0, members=[], rng_state=None, counts=_new_counts())
 
     # -------------------------------------------------------------------------------------- ordering
@@ -72,8 +77,7 @@ class WindowPool:
     def _start(self, epoch, cursor, members, rng_state, counts):
         if getattr(self, "_items", None) is not None:
             self._items.close()  # stops the previous reader (its tf.data pipeline is released)
-        self.entries: list[_Entry] = []
-        self.frames = 0
+        self._leave_all()
         self.next_epoch, self.next_cursor = epoch, cursor
         self.counts = counts
         self.rng = np.random.default_rng(self.seed)
@@ -117,6 +121,8 @@ class WindowPool:
         drawn = self._replay.pop((epoch, pos), 0) if cursor is None else 0
         if cursor is not None:
             self.counts["episodes"] += 1
+        if self.store is not None:
+            traj = self.store.enter(traj)
         self.entries.append(_Entry(epoch, pos, starts, drawn, traj))
         self.frames += len(traj)
 
@@ -148,12 +154,20 @@ class WindowPool:
         if e.left == 0:
             self.entries.pop(i)
             self.frames -= len(e.traj)
+            if self.store is not None:
+                self.store.leave(e.traj)
         return e.traj, start
+
+    def _leave_all(self) -> None:
+        if self.store is not None:
+            for e in self.entries:
+                self.store.leave(e.traj)
+        self.entries, self.frames = [], 0
 
     def close(self) -> None:
         """Release the reader (its tf.data pipeline) and the pool's frames."""
         self._items.close()
-        self.entries, self.frames = [], 0
+        self._leave_all()
 
     # -------------------------------------------------------------------------------------- resuming
     def state(self) -> dict:

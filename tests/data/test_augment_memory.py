@@ -28,10 +28,11 @@ def _origin(state_x: float) -> tuple[int, int]:
     return e, int(round((state_x - e) * 1000))
 
 
-@pytest.mark.parametrize("mode", ["per_frame", "per_window"])
-def test_random_shift_is_a_crop_of_the_edge_padded_frame(mode, tiny):
+@pytest.mark.parametrize("mode,assembly", [("per_frame", "threads"), ("per_window", "threads"),
+                                           ("per_frame", "processes")])
+def test_random_shift_is_a_crop_of_the_edge_padded_frame(mode, assembly, tiny):
     trajs = [gradient_trajectory(e, 9) for e in range(3)]
-    it = from_trajectories(trajs, tiny(shift_mode=mode), batch_size=16, seed=0)
+    it = from_trajectories(trajs, tiny(shift_mode=mode, assembly=assembly), batch_size=16, seed=0)
     b = next(it)
     per_window_same = []
     for i in range(16):

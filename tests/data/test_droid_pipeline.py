@@ -98,8 +98,9 @@ def test_an_epoch_draws_every_window_once(droid_dir, tiny):
     it.close()
 
 
-def test_resume_reproduces_the_order_across_epochs(droid_dir, tiny):
-    cfg = tiny(datasets=(droid_dir,))
+@pytest.mark.parametrize("assembly", ["threads", "processes"])
+def test_resume_reproduces_the_order_across_epochs(droid_dir, tiny, assembly):
+    cfg = tiny(datasets=(droid_dir,), assembly=assembly)
     it = make_iterator(cfg, batch_size=8, process_index=0, process_count=1, seed=1)
     next(it)
     saved = json.loads(json.dumps(it.state()))  # JSON round trip, as in a checkpoint
@@ -138,10 +139,11 @@ def test_hosts_read_disjoint_episodes(tmp_path, tiny):
         make_iterator(cfg, batch_size=7, process_index=0, process_count=2)
 
 
-def test_batch_buffers_come_back_only_once_released(droid_dir, tiny):
+@pytest.mark.parametrize("assembly", ["threads", "processes"])
+def test_batch_buffers_come_back_only_once_released(droid_dir, tiny, assembly):
     import weakref
 
-    cfg = tiny(datasets=(droid_dir,))
+    cfg = tiny(datasets=(droid_dir,), assembly=assembly)
     it = make_iterator(cfg, batch_size=8, process_index=0, process_count=1, seed=1)
     kept = next(it)
     kept_copy = kept["frames"].copy()
