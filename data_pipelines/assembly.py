@@ -91,12 +91,34 @@ class CropProcesses:
             os.ftruncate(fd, size)
             mm = mmap.mmap(fd, size)
             key, self._next_key = self._next_key, self._next_key + 1
-            message = pickle.dumps(("map", key, layout, size))
-            for s in self._socks:
-                socket.send_fds(s, [message], [fd])
+            self._send_all(pickle.dumps(("map", key, layout, size)), [fd])
         finally:
             os.close(fd)
         return key, _views(mm, layout)
+
+    def _dead(self, i: int, error: Exception | None = None) -> str:
+        p = self._procs[i]
+        try:
+            p.wait(timeout=1)
+        except subprocess.TimeoutExpired:
+            pass
+        return f"crop worker pid {p.pid} exited (code {p.poll()})" + (f": {error!r}" if error else "")
+
+    def _send(self, i: int, message: bytes, fds: list[int] = ()) -> None:
+        try:
+            socket.send_fds(self._socks[i], [message], fds) if fds else self._socks[i].send(message)
+        except OSError as e:
+            self._broken = self._dead(i, e)
+            raise RuntimeError(self._broken) from e
+
+    def _check(self) -> None:
+        if self._broken:
+            raise RuntimeError(f"crop workers are unusable after an earlier failure: {self._broken}")
+
+    def _send_all(self, message: bytes, fds: list[int] = ()) -> None:
+        self._check()
+        for i in range(len(self._socks)):
+            self._send(i, message, fds)
 
     def empty(self, shape: tuple, dtype) -> np.ndarray:
         """A batch array in shared memory, mapped in every worker."""
@@ -132,8 +154,7 @@ class CropProcesses:
     def submit(self, frames: np.ndarray, windows: list, offsets: np.ndarray) -> list[int]:
         """Start cropping `windows` [(trajectory from `enter`, (L,) frame indices)] with (B, L, 2, 2) offsets
         into `frames` (from `empty`); returns the busy workers for `wait`."""
-        if self._broken:
-            raise RuntimeError(f"crop workers are unusable after an earlier failure: {self._broken}")
+        self._check()
         t, n = self.table, len(windows)
         for b, (traj, idx) in enumerate(windows):
             t["traj"][b] = self._key(traj)
@@ -142,7 +163,7 @@ class CropProcesses:
         step = -(-n // len(self._socks))
         busy = []
         for i, lo in enumerate(range(0, n, step)):
-            self._socks[i].send(pickle.dumps(("crop", self._key(frames), self._table_key, lo, min(lo + step, n))))
+            self._send(i, pickle.dumps(("crop", self._key(frames), self._table_key, lo, min(lo + step, n))))
             busy.append(i)
         return busy
 
@@ -153,9 +174,10 @@ class CropProcesses:
             try:
                 data = self._socks[i].recv(MAX_MESSAGE)
             except OSError as e:
-                data, errors = b"", [*errors, repr(e)]
+                errors.append(self._dead(i, e))
+                continue
             if not data:
-                errors.append(f"crop worker pid {self._procs[i].pid} exited (code {self._procs[i].poll()})")
+                errors.append(self._dead(i))
                 continue
             reply = pickle.loads(data)
             if reply[0] != "ok":
@@ -164,9 +186,7 @@ class CropProcesses:
             self._broken = errors[0].splitlines()[0]
             raise RuntimeError("\n".join(errors))
         if self._unmap:
-            message = pickle.dumps(("unmap", self._unmap))
-            for s in self._socks:
-                s.send(message)
+            self._send_all(pickle.dumps(("unmap", self._unmap)))
         self._leaving, self._unmap = {}, []
 
     def close(self) -> None:

@@ -135,7 +135,7 @@ class DataConfig:
     num_parallel_reads: int = 8
     # Who writes a batch's random-shift crops: "threads" (one interpreter lock) or "processes" (worker
     # processes over shared memory, `data_pipelines.assembly`; Linux). Same batches either way.
-    assembly: str = "threads"
+    assembly: str = "processes"
     seed: int = 42
 
 
