@@ -106,7 +106,10 @@ class CropProcesses:
 
     def _send(self, i: int, message: bytes, fds: list[int] = ()) -> None:
         try:
-            socket.send_fds(self._socks[i], [message], fds) if fds else self._socks[i].send(message)
+            if fds:
+                socket.send_fds(self._socks[i], [message], fds)
+            else:
+                self._socks[i].send(message)
         except OSError as e:
             self._broken = self._dead(i, e)
             raise RuntimeError(self._broken) from e

@@ -1,10 +1,11 @@
 """Window sampling: windows drawn without replacement from a pool of decoded trajectories.
 
 Each epoch visits this host's episodes in a seeded permutation. Decoded trajectories enter the pool until
-it holds `capacity` frames (an episode still in the pool is not read again for the next epoch); every draw picks a trajectory with probability proportional to its windows
-not yet drawn and takes its next window from a seeded permutation of its starts, so each window of each
-episode is drawn exactly once per epoch and a trajectory leaves the pool when it has none left. Decoding
-each frame once serves all the windows that contain it.
+it holds `capacity` frames (an episode still in the pool is not read again for the next epoch); every
+draw picks a trajectory with probability proportional to its windows not yet drawn and takes its next
+window from a seeded permutation of its starts, so each window of each episode is drawn exactly once per
+epoch and a trajectory leaves the pool when it has none left. Decoding each frame once serves all the
+windows that contain it.
 
 `state()` is JSON-able: the epoch and cursor of the next episode, the pool's members (epoch, position,
 windows drawn) and the generator state. `restore()` re-reads the members and continues from the cursor,

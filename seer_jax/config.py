@@ -66,7 +66,8 @@ class ModelConfig:
     # Numerics: the frozen MAE runs in `vision_dtype`; the rest computes in `compute_dtype`, params fp32.
     vision_dtype: str = "bfloat16"
     # The frozen MAE's projection matmuls in FP8 (e4m3, per-tensor dynamic scales; `model.vit`); its
-    # features then differ from `vision_dtype`'s by the tolerance in tests/model/test_fp8.py.
+    # features then differ from `vision_dtype`'s by the tolerance in tests/model/test_fp8.py. Not faster
+    # with jax 0.11.2 on an H100, which emits no FP8 matmuls for it (experiments/results/perf.md).
     vision_fp8: bool = False
     compute_dtype: str = "float32"
     attention_impl: str = "xla"  # "xla" or "cudnn" (jax.nn.dot_product_attention implementation)
