@@ -24,6 +24,10 @@ It refuses pixel augmentation (`augment.feature_mode_conflict`).
 
 `metadata` (JSON-able) holds, per dataset, the standardize conventions, the normaliser and the stats (and
 in frozen-feature mode the feature store's dtype and encoder fingerprint): save it with checkpoints.
+
+A background thread builds batches ahead. The random-shift crops are written by worker processes over
+shared memory (`DataConfig.assembly="processes"`, `data_pipelines.assembly`) or by the loader's threads
+("threads"); the batches are the same. Call `close()` to stop the thread and the processes.
 """
 
 from __future__ import annotations
@@ -40,8 +44,8 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 
 from data_pipelines import augment as aug
-from data_pipelines.assembly import CropProcesses
 from data_pipelines import stats as stats_lib
+from data_pipelines.assembly import CropProcesses
 from data_pipelines.errors import DataError
 from data_pipelines.mixtures import get_mixture, mixture_probabilities
 from data_pipelines.normalize import Normalizer
@@ -254,9 +258,12 @@ class SeerIterator:
         }
         chunk = max(1, math.ceil(B / self.num_workers))
 
-        def in_threads(fn):
-            for f in [self._executor.submit(lambda lo: [fn(b) for b in range(lo, min(lo + chunk, B))], lo)
-                      for lo in range(0, B, chunk)]:
+        def in_threads(fn):  # fn(b) for every window b, in chunks over the loader's threads
+            def run(lo):
+                for b in range(lo, min(lo + chunk, B)):
+                    fn(b)
+
+            for f in [self._executor.submit(run, lo) for lo in range(0, B, chunk)]:
                 f.result()
 
         if self._crops is None:
