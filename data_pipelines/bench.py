@@ -147,7 +147,7 @@ def add_arguments(p: argparse.ArgumentParser, with_out: bool = True) -> None:
     p.add_argument("--shuffle-buffer", type=int, default=10_000, help="pool size in frames")
     p.add_argument("--workers", type=int, default=0, help="threads for decoding, and threads or processes for "
                                                           "batching (0 = all cores)")
-    p.add_argument("--assembly", choices=("threads", "processes"), default="processes",
+    p.add_argument("--assembly", choices=("auto", "processes", "threads"), default="auto",
                    help="who writes the crops (data.assembly)")
     p.add_argument("--data-dir", default=None, help="generate (or reuse) the set here instead of a temp dir")
     p.add_argument("--keep", action="store_true", help="keep the generated temp set")

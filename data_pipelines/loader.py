@@ -26,8 +26,8 @@ It refuses pixel augmentation (`augment.feature_mode_conflict`).
 in frozen-feature mode the feature store's dtype and encoder fingerprint): save it with checkpoints.
 
 A background thread builds batches ahead. The random-shift crops are written by worker processes over
-shared memory (`DataConfig.assembly="processes"`, `data_pipelines.assembly`) or by the loader's threads
-("threads"); the batches are the same. Call `close()` to stop the thread and the processes.
+shared memory (`DataConfig.assembly="processes"`, `data_pipelines.assembly`; "auto", the default,
+where the platform allows) or by the loader's threads ("threads"); the batches are the same. Call `close()` to stop the thread and the processes.
 """
 
 from __future__ import annotations
@@ -53,7 +53,7 @@ from data_pipelines.pool import WindowPool
 from data_pipelines.windows import WindowSpec, action_chunks, frame_indices, window_instructions
 
 STATE_FORMAT = "seer-jax/loader-state/1"
-ASSEMBLY = ("threads", "processes")
+ASSEMBLY = ("auto", "processes", "threads")
 
 
 class ImageBuffers:
@@ -124,10 +124,11 @@ class SeerIterator:
         self.features = self._feature_layout(sources, d, augment)
         if d.assembly not in ASSEMBLY:
             raise ValueError(f"data.assembly={d.assembly!r} is not one of {ASSEMBLY}")
+        processes = d.assembly == "processes" or (d.assembly == "auto" and hasattr(os, "memfd_create"))
         self.num_workers = num_workers or os.cpu_count() or 1
         # Crop processes serve pixel batches; frozen-feature batches have no crops and stay on threads.
         self._crops = (CropProcesses(self.num_workers, batch_size, self.window.length)
-                       if d.assembly == "processes" and not self.features else None)
+                       if processes and not self.features else None)
         sizes = [s["num_transitions"] if s else len(src) for s, src in zip(stats, sources)]
         self.probs = np.asarray(mixture_probabilities(weights, sizes) if len(sources) > 1 else [1.0])
         self.weights = weights

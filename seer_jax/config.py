@@ -134,9 +134,10 @@ class DataConfig:
     features_check_encoder: bool = True  # refuse a store computed by another encoder (config or weights)
     shuffle_buffer: int = 10_000
     num_parallel_reads: int = 8
-    # Who writes a batch's random-shift crops: "threads" (one interpreter lock) or "processes" (worker
-    # processes over shared memory, `data_pipelines.assembly`; Linux). Same batches either way.
-    assembly: str = "processes"
+    # Who writes a batch's random-shift crops: "processes" (worker processes over shared memory,
+    # `data_pipelines.assembly`; Linux), "threads" (one interpreter lock), or "auto" (processes where
+    # the platform has memfd_create, else threads). Same batches either way.
+    assembly: str = "auto"
     seed: int = 42
 
 
