@@ -86,6 +86,7 @@ def run(args) -> dict:
         # The whole iterator, steady state.
         it = from_directory(path, cfg, batch_size=args.batch, process_index=0, process_count=1,
                             num_workers=workers)
+        result["assembly"] = it.assembly
         for _ in range(args.warmup_batches):
             next(it)
         t0, windows, batches = time.perf_counter(), 0, 0

@@ -182,6 +182,11 @@ class SeerIterator:
             "batch_size_per_process": self.batch_size, "process_count": self.process_count,
         }
 
+    @property
+    def assembly(self) -> str:
+        """Who writes this iterator's crops: "processes" or "threads" (data.assembly, "auto" resolved)."""
+        return "processes" if self._crops is not None else "threads"
+
     def counts(self) -> list[dict]:
         """Per dataset: episodes read, windows drawn, filtered (by reason) and skipped bad episodes."""
         return [{"dataset": src.name, **copy.deepcopy(p.counts)} for src, p in zip(self.sources, self.pools)]

@@ -74,11 +74,11 @@ def test_a_dead_worker_stops_the_iterator_with_its_pid(tiny):
 def test_auto_picks_processes_where_memfd_exists_and_threads_elsewhere(tiny, monkeypatch):
     trajs = [noise_trajectory(0, 9)]
     it = from_trajectories(trajs, tiny(), batch_size=2)  # the default, "auto", on Linux
-    assert tiny().data.assembly == "auto" and len(it._crops.pids) > 0
+    assert tiny().data.assembly == "auto" and it.assembly == "processes" and len(it._crops.pids) > 0
     it.close()
     monkeypatch.delattr(os, "memfd_create")
     it = from_trajectories(trajs, tiny(), batch_size=2)
-    assert it._crops is None and next(it)["frames"].shape == (2, 7, 2, S, S, 3)
+    assert it.assembly == "threads" and next(it)["frames"].shape == (2, 7, 2, S, S, 3)
     it.close()
     with pytest.raises(RuntimeError, match="needs Linux"):
         from_trajectories(trajs, tiny(assembly="processes"), batch_size=2)
