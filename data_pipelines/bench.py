@@ -20,6 +20,8 @@ import tempfile
 import time
 from dataclasses import replace
 
+from data_pipelines.loader import ASSEMBLY
+
 DEFAULT_OUT = "experiments/results/data_throughput.json"
 
 
@@ -148,7 +150,7 @@ def add_arguments(p: argparse.ArgumentParser, with_out: bool = True) -> None:
     p.add_argument("--shuffle-buffer", type=int, default=10_000, help="pool size in frames")
     p.add_argument("--workers", type=int, default=0, help="threads for decoding, and threads or processes for "
                                                           "batching (0 = all cores)")
-    p.add_argument("--assembly", choices=("auto", "processes", "threads"), default="auto",
+    p.add_argument("--assembly", choices=ASSEMBLY, default="auto",
                    help="who writes the crops (data.assembly)")
     p.add_argument("--data-dir", default=None, help="generate (or reuse) the set here instead of a temp dir")
     p.add_argument("--keep", action="store_true", help="keep the generated temp set")
