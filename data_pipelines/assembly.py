@@ -4,17 +4,23 @@ Most of the loader's host work is the random-shift crops: for every window, L fr
 S x S crop of a padded decoded frame (`augment.shift_crops`). Threads (`assembly = "threads"`) share one
 interpreter lock; worker processes hold none.
 
-Memory: a trajectory that enters a window pool has its padded frames copied once into an anonymous shared
-file (`os.memfd_create`), whose descriptor goes to every worker over a Unix socket. The batches' image
-arrays are such files too, and so is a task table of B rows (trajectory, frame indices, crop offsets)
-that the producer rewrites for every batch. Per batch, worker w gets rows [lo, hi) of the table in one
-small message and answers when its crops are written; meanwhile the producer fills the batch's small
-arrays itself. Nothing is named under /dev/shm, so a container's /dev/shm size does not bound the pool,
-and nothing is left behind when a process dies: the kernel frees a file with its last mapping.
+Memory: the pools' frames live in a frame arena, segments of `SEGMENT_FRAMES` frame slots (both padded
+views of one step per slot), each an anonymous shared file (`os.memfd_create`) whose descriptor went to
+every worker over a Unix socket when it was added. A trajectory that enters a window pool has its frames
+copied into free slots; one that leaves gives its slots back once the batch in progress is done, and the
+next trajectories reuse them. Segments are added when the free slots run out and kept, so after the pools
+first fill, entering a trajectory is a copy into memory already faulted in, in the producer and in every
+worker (a fresh shared file per trajectory cost the producer about 4x the copy in page faults). The
+batches' image arrays are shared files too, and so is a task table of B rows (frame slots, crop offsets,
+whether the window has a wrist view) that the producer rewrites for every batch. Per batch, worker w
+gets rows [lo, hi) of the table in one small message and answers when its crops are written; meanwhile
+the producer fills the batch's small arrays itself. Nothing is named under /dev/shm, so a container's
+/dev/shm size does not bound the pool, and nothing is left behind when a process dies: the kernel frees a
+file with its last mapping.
 
-A trajectory that leaves its pool and a batch array the loader drops are unmapped from the workers once
-the batch in progress is done; the loader's own mappings (and so the batches the consumer holds) stay.
-Workers run `python -m data_pipelines.assembly FD`, import only numpy, and exit when their socket closes.
+A batch array the loader drops is unmapped from the workers once the batch in progress is done; the
+loader's own mappings (and so the batches the consumer holds) stay. Workers run
+`python -m data_pipelines.assembly FD`, import only numpy, and exit when their socket closes.
 """
 
 from __future__ import annotations
@@ -34,6 +40,8 @@ from data_pipelines.augment import shift_crops
 
 ALIGN = 64
 MAX_MESSAGE = 1 << 16
+SEGMENT_FRAMES = 256  # frame slots per arena segment (87 MB at 224 px with pads 10 and 4)
+VIEWS = ("primary", "wrist")
 
 
 def _layout(spec: dict) -> tuple[list, int]:
@@ -51,20 +59,39 @@ def _views(mm: mmap.mmap, layout: list) -> dict[str, np.ndarray]:
     return {name: np.ndarray(shape, np.dtype(dt), buffer=mm, offset=off) for name, shape, dt, off in layout}
 
 
+class ArenaView:
+    """One view's frames across the arena's segments, indexed by slot: `view[slot, rows, cols]`."""
+
+    def __init__(self, segments: list, name: str, segment_frames: int):
+        self.segments, self.name, self.n = segments, name, segment_frames
+
+    def __getitem__(self, key):
+        slot, *rest = key if isinstance(key, tuple) else (key,)
+        return self.segments[slot // self.n][self.name][(slot % self.n, *rest)]
+
+
 class CropProcesses:
     """`workers` processes that write the random-shift crops of a batch of B windows of L frames.
 
     Used from one thread (the loader's producer). `enter`/`leave` are a window pool's trajectory hooks,
-    `empty`/`leave` an `ImageBuffers` allocator, `submit`/`wait` one batch's crops.
+    `empty`/`leave` an `ImageBuffers` allocator; one batch is `begin`, its windows drawn, `submit`, `wait`.
+    `frame_shapes` are the padded (H, W, 3) of the primary and wrist views that every trajectory brings.
     """
 
-    def __init__(self, workers: int, batch: int, length: int):
+    def __init__(self, workers: int, batch: int, length: int, frame_shapes: tuple[tuple, tuple],
+                 segment_frames: int | None = None):
         if not hasattr(os, "memfd_create"):
             raise RuntimeError("data.assembly='processes' needs Linux (os.memfd_create); use data.assembly='threads'")
+        self.frame_shapes = tuple(tuple(int(x) for x in s) for s in frame_shapes)
+        self.segment_frames = segment_frames or SEGMENT_FRAMES
         self._next_key = 0
-        self._keys: dict[int, int] = {}  # id(trajectory or array) -> key, for the objects mapped in the workers
-        self._leaving: dict[int, int] = {}  # id -> key of what left since the last batch (lookups only)
-        self._unmap: list[int] = []  # the keys of all that left: unmapped once the batch in progress is done
+        self._keys: dict[int, int] = {}  # id(batch array) -> key, for the arrays mapped in the workers
+        self._unmap: list[int] = []  # keys of dropped batch arrays: unmapped once the batch in progress is done
+        self.segments: list[dict[str, np.ndarray]] = []  # the arena, as the producer maps it
+        self._free: list[int] = []  # free frame slots (a stack)
+        self._slots: dict[int, tuple[np.ndarray, bool]] = {}  # id(pooled trajectory) -> (its slots, has wrist)
+        self._leaving: dict[int, tuple[np.ndarray, bool]] = {}  # what left while this batch was drawn
+        self._building = False
         self._broken: str | None = None
         self._procs: list[subprocess.Popen] = []
         self._socks: list[socket.socket] = []
@@ -76,22 +103,23 @@ class CropProcesses:
                                                 pass_fds=[fd], env=env, stdin=subprocess.DEVNULL))
             theirs.close()
             self._socks.append(mine)
-        self._table_key, self.table = self._map({"traj": ((batch,), np.int64),
-                                                 "frames": ((batch, length), np.int32),
-                                                 "offsets": ((batch, length, 2, 2), np.int32)})
+        self._send_all(pickle.dumps(("arena", self.segment_frames)))
+        self._table_key, self.table = self._map({"slots": ((batch, length), np.int64),
+                                                 "offsets": ((batch, length, 2, 2), np.int32),
+                                                 "wrist": ((batch,), np.bool_)})
 
     @property
     def pids(self) -> list[int]:
         return [p.pid for p in self._procs]
 
-    def _map(self, spec: dict) -> tuple[int, dict[str, np.ndarray]]:
+    def _map(self, spec: dict, kind: str = "map") -> tuple[int, dict[str, np.ndarray]]:
         layout, size = _layout(spec)
         fd = os.memfd_create("seer-jax-assembly", os.MFD_CLOEXEC)
         try:
             os.ftruncate(fd, size)
             mm = mmap.mmap(fd, size)
             key, self._next_key = self._next_key, self._next_key + 1
-            self._send_all(pickle.dumps(("map", key, layout, size)), [fd])
+            self._send_all(pickle.dumps((kind, key, layout, size)), [fd])
         finally:
             os.close(fd)
         return key, _views(mm, layout)
@@ -123,6 +151,43 @@ class CropProcesses:
         for i in range(len(self._socks)):
             self._send(i, message, fds)
 
+    # ------------------------------------------------------------------------------------ the arena
+    @property
+    def free_slots(self) -> int:
+        return len(self._free)
+
+    def _take(self, n: int) -> np.ndarray:
+        while len(self._free) < n:  # a new segment, mapped in every worker
+            first = len(self.segments) * self.segment_frames
+            _, views = self._map({v: ((self.segment_frames, *shape), np.uint8)
+                                  for v, shape in zip(VIEWS, self.frame_shapes)}, kind="segment")
+            self.segments.append(views)
+            self._free.extend(range(first + self.segment_frames - 1, first - 1, -1))
+        slots = np.sort(np.asarray(self._free[len(self._free) - n:], np.int64))
+        del self._free[len(self._free) - n:]
+        return slots
+
+    def enter(self, traj):
+        """`traj` with its padded views copied into arena slots; the pool keeps the returned trajectory,
+        whose `primary` and `wrist` are None (its frames are the slots')."""
+        for v, shape in zip(VIEWS, self.frame_shapes):
+            images = getattr(traj, v)
+            if images is not None and images.shape[1:] != shape:
+                raise ValueError(f"{traj.dataset} episode {traj.episode}: {v} frames are {images.shape[1:]}, the "
+                                 f"crop processes' arena holds {shape}")
+        slots = self._take(len(traj))
+        # runs of consecutive slots within one segment, each one slice copy per view
+        cuts = np.flatnonzero((np.diff(slots) != 1) | (np.diff(slots // self.segment_frames) != 0)) + 1
+        for lo, hi in zip([0, *cuts.tolist()], [*cuts.tolist(), len(slots)]):
+            seg, at = divmod(int(slots[lo]), self.segment_frames)
+            for v in VIEWS:
+                images = getattr(traj, v)
+                if images is not None:
+                    self.segments[seg][v][at:at + hi - lo] = images[lo:hi]
+        pooled = dataclasses.replace(traj, primary=None, wrist=None)
+        self._slots[id(pooled)] = (slots, traj.wrist is not None)
+        return pooled
+
     def empty(self, shape: tuple, dtype) -> np.ndarray:
         """A batch array in shared memory, mapped in every worker."""
         key, views = self._map({"a": (shape, dtype)})
@@ -130,29 +195,31 @@ class CropProcesses:
         self._keys[id(a)] = key
         return a
 
-    def enter(self, traj):
-        """`traj` with its padded views copied into shared memory, mapped in every worker."""
-        names = [k for k in ("primary", "wrist") if getattr(traj, k) is not None]
-        key, views = self._map({k: (getattr(traj, k).shape, np.uint8) for k in names})
-        for k in names:
-            np.copyto(views[k], getattr(traj, k))
-        shared = dataclasses.replace(traj, **views)
-        self._keys[id(shared)] = key
-        return shared
-
     def leave(self, obj) -> None:
-        """Unmap a trajectory from `enter` or an array from `empty` from the workers after the current batch."""
+        """A trajectory from `enter` gives its slots back, and an array from `empty` is unmapped from the
+        workers; while a batch is being built, only once its crops are done."""
+        entry = self._slots.pop(id(obj), None)
+        if entry is not None:
+            if self._building:
+                self._leaving[id(obj)] = entry
+            else:
+                self._free.extend(entry[0].tolist())
+            return
         key = self._keys.pop(id(obj), None)
         if key is not None:
-            self._leaving[id(obj)] = key
             self._unmap.append(key)
 
-    def _key(self, obj) -> int:
+    # ------------------------------------------------------------------------------------ a batch
+    def begin(self) -> None:
+        """A batch's windows are about to be drawn: trajectories that leave meanwhile keep their slots."""
+        self._building = True
+
+    def _entry(self, traj) -> tuple[np.ndarray, bool]:
         # A trajectory drawn out of its pool while this batch was drawn still serves this batch.
-        key = self._keys.get(id(obj), self._leaving.get(id(obj)))
-        if key is None:
-            raise KeyError(f"{type(obj).__name__} at {id(obj):#x} is not in the crop processes' shared memory")
-        return key
+        entry = self._slots.get(id(traj), self._leaving.get(id(traj)))
+        if entry is None:
+            raise KeyError(f"trajectory {traj.dataset} episode {traj.episode} is not in the crop processes' arena")
+        return entry
 
     def submit(self, frames: np.ndarray, windows: list, offsets: np.ndarray) -> list[int]:
         """Start cropping `windows` [(trajectory from `enter`, (L,) frame indices)] with (B, L, 2, 2) offsets
@@ -160,18 +227,19 @@ class CropProcesses:
         self._check()
         t, n = self.table, len(windows)
         for b, (traj, idx) in enumerate(windows):
-            t["traj"][b] = self._key(traj)
-            t["frames"][b] = idx
+            slots, wrist = self._entry(traj)
+            t["slots"][b] = slots[idx]
+            t["wrist"][b] = wrist
         t["offsets"][:n] = offsets
         step = -(-n // len(self._socks))
         busy = []
         for i, lo in enumerate(range(0, n, step)):
-            self._send(i, pickle.dumps(("crop", self._key(frames), self._table_key, lo, min(lo + step, n))))
+            self._send(i, pickle.dumps(("crop", self._keys[id(frames)], self._table_key, lo, min(lo + step, n))))
             busy.append(i)
         return busy
 
     def wait(self, busy: list[int]) -> None:
-        """Block until the workers of `submit` are done; then unmap what left during this batch."""
+        """Block until the workers of `submit` are done; then free what left during this batch."""
         errors = []
         for i in busy:
             try:
@@ -188,9 +256,13 @@ class CropProcesses:
         if errors:
             self._broken = errors[0].splitlines()[0]
             raise RuntimeError("\n".join(errors))
+        self._building = False
+        for slots, _ in self._leaving.values():
+            self._free.extend(slots.tolist())
+        self._leaving = {}
         if self._unmap:
             self._send_all(pickle.dumps(("unmap", self._unmap)))
-        self._leaving, self._unmap = {}, []
+            self._unmap = []
 
     def close(self) -> None:
         """Close the sockets (the workers exit) and reap the workers."""
@@ -206,16 +278,19 @@ class CropProcesses:
 
 
 # ---------------------------------------------------------------------------------------- the worker
-def _crop(blocks: dict, frames_key: int, table_key: int, lo: int, hi: int) -> None:
+def _crop(blocks: dict, arena: tuple, frames_key: int, table_key: int, lo: int, hi: int) -> None:
     frames, table = blocks[frames_key][1]["a"], blocks[table_key][1]
+    primary, wrist = arena
     for b in range(lo, hi):
-        views = blocks[int(table["traj"][b])][1]
-        shift_crops(frames[b], (views.get("primary"), views.get("wrist")), table["frames"][b], table["offsets"][b])
+        shift_crops(frames[b], (primary, wrist if table["wrist"][b] else None), table["slots"][b],
+                    table["offsets"][b])
 
 
 def serve(sock: socket.socket) -> None:
-    """A worker's loop: map and unmap shared files, crop table rows, answer each crop message."""
+    """A worker's loop: map arena segments and arrays, unmap arrays, crop table rows, answer each crop."""
     blocks: dict[int, tuple[mmap.mmap, dict]] = {}
+    segments: list[dict] = []
+    arena = None
     while True:
         try:
             data, fds, _, _ = socket.recv_fds(sock, MAX_MESSAGE, 1)
@@ -224,11 +299,15 @@ def serve(sock: socket.socket) -> None:
         if not data:
             return
         message = pickle.loads(data)
-        if message[0] == "map":
+        if message[0] == "arena":
+            arena = tuple(ArenaView(segments, v, message[1]) for v in VIEWS)
+        elif message[0] in ("map", "segment"):
             _, key, layout, size = message
             mm = mmap.mmap(fds[0], size)
             os.close(fds[0])
             blocks[key] = (mm, _views(mm, layout))
+            if message[0] == "segment":
+                segments.append(blocks[key][1])
         elif message[0] == "unmap":
             for key in message[1]:
                 mm, views = blocks.pop(key)
@@ -239,7 +318,7 @@ def serve(sock: socket.socket) -> None:
                     pass
         else:
             try:
-                _crop(blocks, *message[1:])
+                _crop(blocks, arena, *message[1:])
                 reply = ("ok",)
             except Exception:  # noqa: BLE001 - sent to the loader, which raises it
                 reply = ("error", traceback.format_exc())

@@ -3,8 +3,9 @@
 The set has the playtable schema with textured 224x224 JPEG views (`data_pipelines.synthetic`). The
 measured figure is the iterator's steady-state rate: K=10, L=13-frame windows, both views decoded,
 resized, random-shift augmented and batched, action chunks normalised, counted over whole batches
-after warm-up batches. For diagnosis it also times the two stages alone: decoding trajectories
-(frames/s) and assembling batches from a filled pool (windows/s). Results go to a JSON file with the
+after warm-up batches. For diagnosis it also times the two stages alone, decoding trajectories
+(frames/s) and assembling batches from a filled pool (windows/s), and reads how busy the loader's serial
+producer thread was while measured (CPU seconds per second). Results go to a JSON file with the
 machine, versions, configuration and git commit.
 """
 
@@ -50,6 +51,13 @@ def _source_commit() -> str:
     return commit + ("+dirty" if dirty else "")
 
 
+def _thread_cpu_s(native_id: int) -> float:
+    """CPU seconds (user + system) one thread of this process has used, from /proc (Linux)."""
+    with open(f"/proc/self/task/{native_id}/stat") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def _config(args):
     from seer_jax.config import get_preset
 
@@ -91,13 +99,19 @@ def run(args) -> dict:
         result["assembly"] = it.assembly
         for _ in range(args.warmup_batches):
             next(it)
+        producer = it._thread.native_id
         t0, windows, batches = time.perf_counter(), 0, 0
+        cpu0 = _thread_cpu_s(producer)
         while time.perf_counter() - t0 < args.seconds or batches < 2:
             windows += len(next(it)["instruction"])
             batches += 1
         elapsed = time.perf_counter() - t0
+        # The producer thread (draws, the pools' refills, the batches' small arrays) is serial: at 1.0 it
+        # bounds the rate whatever the cores.
+        producer_busy = (_thread_cpu_s(producer) - cpu0) / elapsed
         result.update(windows_per_s=round(windows / elapsed, 1), windows=windows, batches=batches,
-                      elapsed_s=round(elapsed, 2), counts=it.counts())
+                      elapsed_s=round(elapsed, 2), producer_cpu_fraction=round(producer_busy, 3),
+                      counts=it.counts())
         # Stage 2: assembling batches from the filled pool, with refills off (no decoding while timed).
         it._stop()
         pool = it.pools[0]
@@ -160,8 +174,8 @@ def _main(args) -> int:
     report = run(args)
     r = report["result"]
     print(f"{r['windows_per_s']} windows/s on {report['device']['workers']} workers "
-          f"(decode {r['decode_frames_per_s']} frames/s, assemble {r['assemble_windows_per_s']} windows/s); "
-          f"wrote {args.out}")
+          f"(decode {r['decode_frames_per_s']} frames/s, assemble {r['assemble_windows_per_s']} windows/s, "
+          f"producer thread {r['producer_cpu_fraction']:.0%} busy); wrote {args.out}")
     return 0
 
 

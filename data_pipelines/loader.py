@@ -127,7 +127,8 @@ class SeerIterator:
         processes = d.assembly == "processes" or (d.assembly == "auto" and hasattr(os, "memfd_create"))
         self.num_workers = num_workers or os.cpu_count() or 1
         # Crop processes serve pixel batches; frozen-feature batches have no crops and stay on threads.
-        self._crops = (CropProcesses(self.num_workers, batch_size, self.window.length)
+        shapes = tuple((m.image_size + 2 * p, m.image_size + 2 * p, 3) for p in self.augment.pads)
+        self._crops = (CropProcesses(self.num_workers, batch_size, self.window.length, shapes)
                        if processes and not self.features else None)
         sizes = [s["num_transitions"] if s else len(src) for s, src in zip(stats, sources)]
         self.probs = np.asarray(mixture_probabilities(weights, sizes) if len(sources) > 1 else [1.0])
@@ -244,6 +245,8 @@ class SeerIterator:
 
     def _build(self) -> dict:
         B, L, S, w = self.batch_size, self.window.length, self.size, self.window
+        if self._crops is not None:
+            self._crops.begin()
         windows = self._draw_windows()
         rng = np.random.default_rng([self.seed, self.process_index, self._batch_index, 3])
         draw = aug.draw(rng, self.augment, B, L)

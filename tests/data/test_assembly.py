@@ -1,5 +1,6 @@
 """Crops written by worker processes over shared memory (`data.assembly="processes"`)."""
 
+import json
 import os
 import signal
 import time
@@ -7,6 +8,7 @@ import time
 import numpy as np
 import pytest
 
+from data_pipelines import assembly
 from data_pipelines.loader import from_trajectories
 from data_pipelines.schema import Trajectory
 
@@ -32,28 +34,34 @@ def _memfd_mappings(pid: int) -> int:
         return sum("memfd:seer-jax-assembly" in line for line in f)
 
 
-def test_processes_give_the_threads_batches(tiny):
+def test_processes_give_the_threads_batches(tiny, monkeypatch):
     # A pool of 40 frames over 12 episodes of 9-20 steps: trajectories keep entering and leaving; one
-    # episode has no wrist view (black); colour jitter runs after the crops.
+    # episode has no wrist view (black); colour jitter runs after the crops. Arena segments of 8 frames:
+    # windows span segments, and freed slots are reused.
+    monkeypatch.setattr(assembly, "SEGMENT_FRAMES", 8)
     trajs = [noise_trajectory(e, 9 + e, wrist=e != 4) for e in range(12)]
     data = dict(shuffle_buffer=40, color_jitter=True, shift_mode="per_frame")
-    it_t, threads = _batches(trajs, tiny(**data, assembly="threads"), 30)
-    it_p, processes = _batches(trajs, tiny(**data, assembly="processes"), 30)
-    assert len(it_p._crops.pids) == 3
+    it_t, threads = _batches(trajs, tiny(**data, assembly="threads"), 70)
+    it_p, processes = _batches(trajs, tiny(**data, assembly="processes"), 70)
+    crops = it_p._crops
+    assert len(crops.pids) == 3
     for a, b in zip(threads, processes):
         for k in a:
             np.testing.assert_array_equal(a[k], b[k], err_msg=k)
-    assert it_p.counts()[0]["episodes"] > 12  # the pool turned over: more than one epoch was read
-    # what left the pools and the dropped batch arrays are unmapped from every worker: the mappings left
-    # are the live ones (pool trajectories, batch arrays) plus the task table
     it_p._stop()
-    live = len(it_p._crops._keys) + 1
+    counts = it_p.counts()[0]
+    assert counts["episodes"] > 24  # the pool turned over: more than two epochs were read
+    # every slot is free or holds a pooled trajectory's frame; the arena did not grow with what was read
+    pooled = sum(len(e.traj) for e in it_p.pools[0].entries)
+    assert crops.free_slots + pooled == 8 * len(crops.segments)
+    assert 8 * len(crops.segments) <= 40 + 20 + 6 * 20 < 24 * 9  # pool + one episode + a batch's leavers
+    # the workers map exactly the live files: the arena's segments, the batch arrays and the task table
+    live = len(crops.segments) + len(crops._keys) + 1
     deadline = time.monotonic() + 10
-    while any(_memfd_mappings(p) != live for p in it_p._crops.pids) and time.monotonic() < deadline:
+    while any(_memfd_mappings(p) != live for p in crops.pids) and time.monotonic() < deadline:
         time.sleep(0.05)
-    assert [_memfd_mappings(p) for p in it_p._crops.pids] == [live] * 3
-    assert live < 20
-    procs = list(it_p._crops._procs)
+    assert [_memfd_mappings(p) for p in crops.pids] == [live] * 3
+    procs = list(crops._procs)
     it_p.close()
     it_t.close()
     assert all(p.poll() is not None for p in procs)
@@ -84,3 +92,21 @@ def test_auto_picks_processes_where_memfd_exists_and_threads_elsewhere(tiny, mon
         from_trajectories(trajs, tiny(assembly="processes"), batch_size=2)
     with pytest.raises(ValueError, match="data.assembly='fork' is not one of"):
         from_trajectories(trajs, tiny(assembly="fork"), batch_size=2)
+
+
+@pytest.mark.parametrize("mode", ["processes", "threads"])
+def test_bench_data_command_writes_the_rates_and_the_producer_load(mode, tmp_path):
+    from seer_jax.cli import main
+
+    out = tmp_path / "bench.json"
+    assert main(["bench", "data", "--episodes", "4", "--steps", "12", "--image-size", "32", "--batch", "8",
+                 "--seconds", "0.5", "--shuffle-buffer", "100", "--workers", "2", "--assembly", mode,
+                 "--data-dir", str(tmp_path / "set"), "--out", str(out)]) == 0
+    report = json.loads(out.read_text())
+    r = report["result"]
+    assert r["assembly"] == mode and report["config"]["assembly"] == mode
+    assert r["windows"] == 8 * r["batches"] and r["batches"] >= 2
+    assert r["windows_per_s"] == pytest.approx(r["windows"] / r["elapsed_s"], rel=0.01)
+    assert r["decode_frames_per_s"] > 0 and r["assemble_windows_per_s"] > 0
+    assert 0.0 < r["producer_cpu_fraction"] <= 1.05  # one thread's CPU seconds per second
+    assert r["counts"][0]["episodes"] >= 1 and report["git_commit"]
