@@ -1,13 +1,13 @@
 """Batch frames cropped by worker processes over shared memory (`DataConfig.assembly = "processes"`).
 
 Most of the loader's host work is the random-shift crops: for every window, L frames of two views, each an
-S x S crop of a padded decoded frame (`augment.shift_crops`). Threads (`assembly = "threads"`) share one
+S x S crop of an edge-padded decoded frame (`augment.shift_crops`). Threads (`assembly = "threads"`) share one
 interpreter lock; worker processes hold none.
 
 Memory: the pools' frames live in a frame arena, segments of `SEGMENT_FRAMES` frame slots (both padded
 views of one step per slot), each an anonymous shared file (`os.memfd_create`) whose descriptor went to
 every worker over a Unix socket when it was added. A trajectory that enters a window pool has its frames
-copied into free slots; one that leaves gives its slots back once the batch in progress is done, and the
+copied into free slots and edge-padded there (`augment.fill_edges`); one that leaves gives its slots back once the batch in progress is done, and the
 next trajectories reuse them. Segments are added when the free slots run out and kept, so after the pools
 first fill, entering a trajectory is a copy into memory already faulted in, in the producer and in every
 worker (a fresh shared file per trajectory cost the producer about 4x the copy in page faults). The
@@ -36,7 +36,7 @@ import traceback
 
 import numpy as np
 
-from data_pipelines.augment import shift_crops
+from data_pipelines.augment import fill_edges, shift_crops
 
 ALIGN = 64
 MAX_MESSAGE = 1 << 16
@@ -75,14 +75,15 @@ class CropProcesses:
 
     Used from one thread (the loader's producer). `enter`/`leave` are a window pool's trajectory hooks,
     `empty`/`leave` an `ImageBuffers` allocator; one batch is `begin`, its windows drawn, `submit`, `wait`.
-    `frame_shapes` are the padded (H, W, 3) of the primary and wrist views that every trajectory brings.
+    Trajectories come with (T, size, size, 3) views; the arena pads them by `pads` (static, wrist).
     """
 
-    def __init__(self, workers: int, batch: int, length: int, frame_shapes: tuple[tuple, tuple],
+    def __init__(self, workers: int, batch: int, length: int, size: int, pads: tuple[int, int],
                  segment_frames: int | None = None):
         if not hasattr(os, "memfd_create"):
             raise RuntimeError("data.assembly='processes' needs Linux (os.memfd_create); use data.assembly='threads'")
-        self.frame_shapes = tuple(tuple(int(x) for x in s) for s in frame_shapes)
+        self.size, self.pads = int(size), tuple(int(p) for p in pads)
+        self.frame_shapes = tuple((self.size + 2 * p, self.size + 2 * p, 3) for p in self.pads)
         self.segment_frames = segment_frames or SEGMENT_FRAMES
         self._next_key = 0
         self._keys: dict[int, int] = {}  # id(batch array) -> key, for the arrays mapped in the workers
@@ -168,22 +169,25 @@ class CropProcesses:
         return slots
 
     def enter(self, traj):
-        """`traj` with its padded views copied into arena slots; the pool keeps the returned trajectory,
-        whose `primary` and `wrist` are None (its frames are the slots')."""
-        for v, shape in zip(VIEWS, self.frame_shapes):
+        """`traj` with its views copied into arena slots and edge-padded there; the pool keeps the returned
+        trajectory, whose `primary` and `wrist` are None (its frames are the slots')."""
+        s = self.size
+        for v in VIEWS:
             images = getattr(traj, v)
-            if images is not None and images.shape[1:] != shape:
+            if images is not None and images.shape[1:] != (s, s, 3):
                 raise ValueError(f"{traj.dataset} episode {traj.episode}: {v} frames are {images.shape[1:]}, the "
-                                 f"crop processes' arena holds {shape}")
+                                 f"crop processes take ({s}, {s}, 3)")
         slots = self._take(len(traj))
         # runs of consecutive slots within one segment, each one slice copy per view
         cuts = np.flatnonzero((np.diff(slots) != 1) | (np.diff(slots // self.segment_frames) != 0)) + 1
         for lo, hi in zip([0, *cuts.tolist()], [*cuts.tolist(), len(slots)]):
             seg, at = divmod(int(slots[lo]), self.segment_frames)
-            for v in VIEWS:
+            for v, pad in zip(VIEWS, self.pads):
                 images = getattr(traj, v)
                 if images is not None:
-                    self.segments[seg][v][at:at + hi - lo] = images[lo:hi]
+                    padded = self.segments[seg][v][at:at + hi - lo]
+                    padded[:, pad:pad + s, pad:pad + s] = images[lo:hi]
+                    fill_edges(padded, pad)
         pooled = dataclasses.replace(traj, primary=None, wrist=None)
         self._slots[id(pooled)] = (slots, traj.wrist is not None)
         return pooled

@@ -13,7 +13,7 @@ space), the ranges of Octo's example config, applied in that order on [0, 1] pix
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -34,11 +34,44 @@ def feature_mode_conflict(data_cfg) -> str | None:
             f"from pixels (no data.features_dir)")
 
 
+def fill_edges(padded: np.ndarray, pad: int) -> None:
+    """(T, H + 2 pad, W + 2 pad, 3) whose interior holds the frames: write the border, replicating the
+    interior's edge pixels (rows first, then whole columns, so the corners take the corner pixels)."""
+    if pad == 0:
+        return
+    h, w = padded.shape[1] - 2 * pad, padded.shape[2] - 2 * pad
+    padded[:, :pad, pad:pad + w] = padded[:, pad:pad + 1, pad:pad + w]
+    padded[:, pad + h:, pad:pad + w] = padded[:, pad + h - 1:pad + h, pad:pad + w]
+    padded[:, :, :pad] = padded[:, :, pad:pad + 1]
+    padded[:, :, pad + w:] = padded[:, :, pad + w - 1:pad + w]
+
+
 def pad_edge(images: np.ndarray, pad: int) -> np.ndarray:
     """(T, H, W, 3) -> (T, H + 2 pad, W + 2 pad, 3), replicating the edge pixels."""
     if pad == 0:
         return images
-    return np.pad(images, ((0, 0), (pad, pad), (pad, pad), (0, 0)), mode="edge")
+    t, h, w, c = images.shape
+    padded = np.empty((t, h + 2 * pad, w + 2 * pad, c), images.dtype)
+    padded[:, pad:pad + h, pad:pad + w] = images
+    fill_edges(padded, pad)
+    return padded
+
+
+class EdgePadding:
+    """A window pool's store (`WindowPool(store=...)`) for the loader's threads: a trajectory that enters
+    the pool is kept with its views edge-padded for the random shift (`pads`: static, wrist)."""
+
+    def __init__(self, pads: tuple[int, int]):
+        self.pads = tuple(pads)
+
+    def enter(self, traj):
+        if not any(self.pads) or traj.primary is None or traj.primary.shape[1] == 0:
+            return traj
+        wrist = None if traj.wrist is None else pad_edge(traj.wrist, self.pads[1])
+        return replace(traj, primary=pad_edge(traj.primary, self.pads[0]), wrist=wrist, pads=self.pads)
+
+    def leave(self, traj) -> None:
+        pass
 
 
 @dataclass(frozen=True)

@@ -51,13 +51,6 @@ def _source_commit() -> str:
     return commit + ("+dirty" if dirty else "")
 
 
-def _thread_cpu_s(native_id: int) -> float:
-    """CPU seconds (user + system) one thread of this process has used, from /proc (Linux)."""
-    with open(f"/proc/self/task/{native_id}/stat") as f:
-        fields = f.read().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-
-
 def _config(args):
     from seer_jax.config import get_preset
 
@@ -87,8 +80,7 @@ def run(args) -> dict:
     result: dict = {"generate_s": round(gen_s, 2)}
     try:
         # Stage 1: decoding trajectories alone (frames/s, both views).
-        src = TfdsSource(path, image_size=args.image_size, pads=(cfg.data.rgb_pad, cfg.data.gripper_pad),
-                         num_workers=workers)
+        src = TfdsSource(path, image_size=args.image_size, num_workers=workers)
         t0, frames = time.perf_counter(), 0
         for item in src.read(src.positions):
             frames += len(item.trajectory)
@@ -99,16 +91,16 @@ def run(args) -> dict:
         result["assembly"] = it.assembly
         for _ in range(args.warmup_batches):
             next(it)
-        producer = it._thread.native_id
+        producer = time.pthread_getcpuclockid(it._thread.ident)  # the thread's CPU-time clock
         t0, windows, batches = time.perf_counter(), 0, 0
-        cpu0 = _thread_cpu_s(producer)
+        cpu0 = time.clock_gettime(producer)
         while time.perf_counter() - t0 < args.seconds or batches < 2:
             windows += len(next(it)["instruction"])
             batches += 1
         elapsed = time.perf_counter() - t0
         # The producer thread (draws, the pools' refills, the batches' small arrays) is serial: at 1.0 it
         # bounds the rate whatever the cores.
-        producer_busy = (_thread_cpu_s(producer) - cpu0) / elapsed
+        producer_busy = (time.clock_gettime(producer) - cpu0) / elapsed
         result.update(windows_per_s=round(windows / elapsed, 1), windows=windows, batches=batches,
                       elapsed_s=round(elapsed, 2), producer_cpu_fraction=round(producer_busy, 3),
                       counts=it.counts())
@@ -116,6 +108,12 @@ def run(args) -> dict:
         it._stop()
         pool = it.pools[0]
         pool._fill()
+        # A small set may have few windows left in its pool: read more episodes (timing only, so an
+        # episode may be in it twice), at most one epoch's worth.
+        for _ in range(len(pool.source)):
+            if sum(e.left for e in pool.entries) >= 3 * args.batch:
+                break
+            pool._pull()
         pool.capacity = 0
         built = max(0, min(20, sum(e.left for e in pool.entries) // args.batch - 1))
         t0 = time.perf_counter()

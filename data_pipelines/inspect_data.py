@@ -55,7 +55,7 @@ def contact_sheet(trajectories: list, length: int, history: int, num_windows: in
     rng = np.random.default_rng(seed)
     if not trajectories:
         raise ValueError("no trajectories to draw")
-    s = trajectories[0].primary.shape[1] - 2 * trajectories[0].pads[0]
+    s = trajectories[0].primary.shape[1]
     cell, gap = s + 6, 12
     sheet = Image.new("RGB", (length * cell, num_windows * (2 * cell + gap + 14)), (255, 255, 255))
     draw = ImageDraw.Draw(sheet)
@@ -67,12 +67,12 @@ def contact_sheet(trajectories: list, length: int, history: int, num_windows: in
         text = window_instructions(traj.language, start, length)
         draw.text((2, y0), f"{traj.episode} start {start}: {text[0] if text else '(no instruction)'}"[:160],
                   fill=(0, 0, 0))
-        for v, (images, pad) in enumerate(((traj.primary, traj.pads[0]), (traj.wrist, traj.pads[1]))):
+        for v, images in enumerate((traj.primary, traj.wrist)):
             for i in range(length):
                 if images is None:
                     frame = np.zeros((s, s, 3), np.uint8)
                 else:
-                    frame = images[idx[i], pad:pad + s, pad:pad + s]
+                    frame = images[idx[i]]
                 if not real[i]:
                     frame = (frame * 0.35).astype(np.uint8)
                 x, y = i * cell, y0 + 14 + v * cell

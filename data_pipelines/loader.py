@@ -127,16 +127,18 @@ class SeerIterator:
         processes = d.assembly == "processes" or (d.assembly == "auto" and hasattr(os, "memfd_create"))
         self.num_workers = num_workers or os.cpu_count() or 1
         # Crop processes serve pixel batches; frozen-feature batches have no crops and stay on threads.
-        shapes = tuple((m.image_size + 2 * p, m.image_size + 2 * p, 3) for p in self.augment.pads)
-        self._crops = (CropProcesses(self.num_workers, batch_size, self.window.length, shapes)
-                       if processes and not self.features else None)
+        self._crops = (CropProcesses(self.num_workers, batch_size, self.window.length, m.image_size,
+                                     self.augment.pads) if processes and not self.features else None)
         sizes = [s["num_transitions"] if s else len(src) for s, src in zip(stats, sources)]
         self.probs = np.asarray(mixture_probabilities(weights, sizes) if len(sources) > 1 else [1.0])
         self.weights = weights
         self.normalizers = [Normalizer(d.normalization, src.spec.fixed_scale, s.get("action") if s else None)
                             for src, s in zip(sources, stats)]
         self.stats = stats
-        self.pools = [WindowPool(src, self.window, math.ceil(d.shuffle_buffer * p), seed * 1009 + i, self._crops)
+        # Pools keep their trajectories edge-padded for the random shift: in the crop processes' arena, or
+        # padded in place for the threads.
+        store = self._crops or aug.EdgePadding(self.augment.pads)
+        self.pools = [WindowPool(src, self.window, math.ceil(d.shuffle_buffer * p), seed * 1009 + i, store)
                       for i, (src, p) in enumerate(zip(sources, self.probs))]
         self._executor = ThreadPoolExecutor(self.num_workers, thread_name_prefix="seer-batch")
         self._mix_rng = np.random.default_rng([seed, process_index, 2])
@@ -456,9 +458,9 @@ def make_iterator(config, split: str = "train", batch_size: int | None = None, p
     pi, pc = _process(process_index, process_count)
     entries = dataset_entries(config)
     features = d.features_dir is not None  # frozen-feature mode: no pixels decoded
-    sources = [TfdsSource(name, d.data_dir, split, config.model.image_size, (d.rgb_pad, d.gripper_pad),
-                          num_workers=num_workers, num_parallel_reads=d.num_parallel_reads, skip_bad=d.skip_bad,
-                          process_index=pi, process_count=pc, images=not features) for name, _ in entries]
+    sources = [TfdsSource(name, d.data_dir, split, config.model.image_size, num_workers=num_workers,
+                          num_parallel_reads=d.num_parallel_reads, skip_bad=d.skip_bad, process_index=pi,
+                          process_count=pc, images=not features) for name, _ in entries]
     if features:
         from data_pipelines.source_features import FeatureSource
 
@@ -489,8 +491,8 @@ def from_trajectories(trajectories, config, spec: str = "sim", name: str = "memo
     from data_pipelines.source_memory import MemorySource
 
     d = config.data
-    src = MemorySource(list(trajectories), name, spec, config.model.image_size, (d.rgb_pad, d.gripper_pad),
-                       d.skip_bad, process_index, process_count)
+    src = MemorySource(list(trajectories), name, spec, config.model.image_size, d.skip_bad, process_index,
+                       process_count)
     st = [stats_lib.compute(MemorySource(list(trajectories), name, spec, images=False), progress=False)] \
         if needs_stats(config, 1) else [None]
     return SeerIterator([src], [1.0], config, _per_host(config, batch_size, process_count),

@@ -11,8 +11,9 @@ windows that contain it.
 windows drawn) and the generator state. `restore()` re-reads the members and continues from the cursor,
 so the resumed sequence of windows is the same. Filtered and skipped episodes are counted in `counts`.
 
-An optional `store` (`assembly.CropProcesses`) sees every trajectory enter the pool (`store.enter(traj)`
-returns the one the pool keeps) and leave it (`store.leave(traj)`), on every path: drawn out, restore, close.
+An optional `store` (`assembly.CropProcesses`, `augment.EdgePadding`) sees every trajectory enter the pool
+(`store.enter(traj)` returns the one the pool keeps, edge-padded for the random shift) and leave it
+(`store.leave(traj)`), on every path: drawn out, restore, close.
 """
 
 from __future__ import annotations

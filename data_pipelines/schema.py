@@ -9,8 +9,9 @@
   language  object (T, M)        M instruction strings per step ("" = none)
   step      int64 (T,)           step ids within the source episode (frame ids for CALVIN)
   dataset, episode               names for error messages and reports
-  pads      (int, int)           edge padding already applied to (primary, wrist) by the reader, so the
-                                 stored images are (T, S + 2 pad, S + 2 pad, 3); (0, 0) in the schema proper
+  pads      (int, int)           edge padding applied to (primary, wrist) when the trajectory entered a
+                                 window pool, so its images are (T, S + 2 pad, S + 2 pad, 3); readers give
+                                 (0, 0), the schema proper
   vision_features (T, 2, 1 + P, width) float  frozen-feature mode only (`data_pipelines.source_features`): the
                                  stored MAE features of both views; primary and wrist then hold the stored
                                  frames at model size (the foresight targets), unpadded

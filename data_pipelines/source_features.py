@@ -54,7 +54,7 @@ class FeatureSource:
             raise traj.error("vision_features", f"the feature store {self.store.directory} holds {len(feats)} steps "
                              f"for this episode (key {key}), the data set {len(traj)}: the data changed since the "
                              f"features were computed; precompute them again")
-        return validate(replace(traj, primary=frames[:, 0], wrist=frames[:, 1], pads=(0, 0), vision_features=feats))
+        return validate(replace(traj, primary=frames[:, 0], wrist=frames[:, 1], vision_features=feats))
 
     def read(self, positions: Iterable[int]) -> Iterator[Item]:
         """Items for `positions`, in that order (see `TfdsSource.read`), with the stored features joined."""

@@ -1,7 +1,6 @@
 """Trajectories held in memory (already in the frame schema) as a source: tests, demos, small tools.
 
-Images of any size are resized CLIP-style to the model size and edge-padded on read, as the TFDS reader
-does; every trajectory is validated first, so bad input stops with the same messages.
+Images of any size are resized CLIP-style to the model size on read, as the TFDS reader does; every trajectory is validated first, so bad input stops with the same messages.
 """
 
 from __future__ import annotations
@@ -12,7 +11,6 @@ from dataclasses import replace
 import numpy as np
 
 from data_pipelines import standardize as std
-from data_pipelines.augment import pad_edge
 from data_pipelines.errors import DataError
 from data_pipelines.images import np_resize
 from data_pipelines.schema import Trajectory, validate
@@ -21,12 +19,12 @@ from data_pipelines.source_tfds import Item
 
 class MemorySource:
     def __init__(self, trajectories: list[Trajectory], name: str = "memory", spec: str = "sim",
-                 image_size: int = 224, pads: tuple[int, int] = (0, 0), skip_bad: bool = False,
+                 image_size: int = 224, skip_bad: bool = False,
                  process_index: int = 0, process_count: int = 1, images: bool = True):
         if len(trajectories) < process_count:
             raise DataError(name, None, None, f"{len(trajectories)} trajectories for {process_count} processes")
         self.name, self.spec = name, std.get_spec(spec)
-        self.trajectories, self.image_size, self.pads, self.skip_bad = trajectories, image_size, tuple(pads), skip_bad
+        self.trajectories, self.image_size, self.skip_bad = trajectories, image_size, skip_bad
         self.positions = np.arange(process_index, len(trajectories), process_count, dtype=np.int64)
         self.images = images
         self.builder_dir = None
@@ -37,18 +35,17 @@ class MemorySource:
 
     def _prepare(self, traj: Trajectory) -> Trajectory:
         if not self.images:  # statistics passes: no pixels
-            return validate(replace(traj, primary=np.zeros((len(traj), 0, 0, 3), np.uint8), wrist=None, pads=(0, 0)))
-        def view(key, pad):
+            return validate(replace(traj, primary=np.zeros((len(traj), 0, 0, 3), np.uint8), wrist=None))
+        def view(key):
             images = getattr(traj, key)
             if images is None:
                 return None
             images = np.asarray(images)
             if images.dtype != np.uint8 or images.ndim != 4 or images.shape[-1] != 3 or len(images) == 0:
                 raise traj.error(key, f"expected uint8 (T, H, W, 3) images, got {images.dtype} {images.shape}")
-            return pad_edge(np.stack([np_resize(im, self.image_size) for im in images]), pad)
+            return np.stack([np_resize(im, self.image_size) for im in images])
 
-        return validate(replace(traj, primary=view("primary", self.pads[0]), wrist=view("wrist", self.pads[1]),
-                                pads=self.pads))
+        return validate(replace(traj, primary=view("primary"), wrist=view("wrist")))
 
     def read(self, positions: Iterable[int]) -> Iterator[Item]:
         for p in positions:

@@ -6,8 +6,9 @@ function. The split may be sliced as TFDS allows ("train[:95%]"). Episodes are a
 position in the split: `EpisodeIndex` finds every record's byte range by walking the TFRecord headers, so
 `TfdsSource.read(positions)` reads episodes in exactly the order given (a seeded permutation, a resumed
 run's remainder) with `FixedLengthRecordDataset`, parses them with the dataset's own FeaturesDict, drops
-filtered episodes before decoding, and decodes, resizes (CLIP-style) and edge-pads the two views it
-needs with `num_workers` parallel calls, order preserved.
+filtered episodes before decoding, and decodes and resizes (CLIP-style) the two views it needs with
+`num_workers` parallel calls, order preserved. The random shift's edge padding happens later, once, when a
+trajectory enters a window pool (it cost a fifth of this stage's CPU here, in TensorFlow).
 
 Bad input: a failed decode or parse stops the stream at that episode; the episode is then re-read
 eagerly to name the key and step at fault. With `skip_bad` it is counted as skipped and reading resumes
@@ -155,20 +156,11 @@ def _skip_decoders(features):
     return tree
 
 
-def _edge_pad(x, pad: int):
-    if pad == 0:
-        return x
-    top, bottom = tf.repeat(x[:, :1], pad, axis=1), tf.repeat(x[:, -1:], pad, axis=1)
-    x = tf.concat([top, x, bottom], axis=1)
-    left, right = tf.repeat(x[:, :, :1], pad, axis=2), tf.repeat(x[:, :, -1:], pad, axis=2)
-    return tf.concat([left, x, right], axis=2)
-
-
 class TfdsSource:
     """Episodes of one RLDS dataset (this host's share), read in a given order and standardized."""
 
     def __init__(self, entry: str, data_dir: str | None = None, split: str = "train", image_size: int = 224,
-                 pads: tuple[int, int] = (0, 0), num_workers: int | None = None, num_parallel_reads: int = 8,
+                 num_workers: int | None = None, num_parallel_reads: int = 8,
                  skip_bad: bool = False, process_index: int = 0, process_count: int = 1, images: bool = True):
         self.builder_dir, override = resolve_builder_dir(entry, data_dir)
         self.builder = tfds.builder_from_directory(self.builder_dir)
@@ -176,7 +168,7 @@ class TfdsSource:
         self.name = self.builder.info.name
         self.spec = std.resolve(self.name, self.features, override)
         std.check_features(self.spec, self.features, self.name)
-        self.split, self.image_size, self.pads = split, image_size, tuple(pads)
+        self.split, self.image_size = split, image_size
         self.skip_bad, self.images = skip_bad, images
         self.num_workers = num_workers or os.cpu_count() or 1
         self.num_parallel_reads = max(1, num_parallel_reads)
@@ -194,14 +186,13 @@ class TfdsSource:
         return len(self.positions)
 
     # ------------------------------------------------------------------------------------------ tf.data
-    def _decode_view(self, encoded, pad: int):
+    def _decode_view(self, encoded):
         s = self.image_size
 
         def one(b):
             return tf_resize(tf.io.decode_image(b, channels=3, expand_animations=False), s)
 
-        frames = tf.map_fn(one, encoded, fn_output_signature=tf.TensorSpec((s, s, 3), tf.uint8))
-        return _edge_pad(frames, pad)
+        return tf.map_fn(one, encoded, fn_output_signature=tf.TensorSpec((s, s, 3), tf.uint8))
 
     def _parse(self, pos, record):
         ex = self.features.deserialize_example(record, decoders=self._decoders)
@@ -212,15 +203,15 @@ class TfdsSource:
         for k in self._drop:
             flat.pop(k)
         s = self.image_size
-        for view, key, pad in (("primary", self.spec.primary, self.pads[0]), ("wrist", self.spec.wrist, self.pads[1])):
+        for view, key in (("primary", self.spec.primary), ("wrist", self.spec.wrist)):
             if key is None:
                 continue
             encoded = flat.pop(key)
             if not self.images:  # statistics passes: no pixels, an empty (T, 0, 0, 3) placeholder
                 flat[IMG + view] = tf.zeros((tf.shape(encoded)[0], 0, 0, 3), tf.uint8)
                 continue
-            empty = tf.zeros((0, s + 2 * pad, s + 2 * pad, 3), tf.uint8)
-            flat[IMG + view] = tf.cond(kept, lambda e=encoded, p=pad: self._decode_view(e, p), lambda e=empty: e)
+            empty = tf.zeros((0, s, s, 3), tf.uint8)
+            flat[IMG + view] = tf.cond(kept, lambda e=encoded: self._decode_view(e), lambda e=empty: e)
         flat["__pos"], flat["__kept"] = pos, kept
         return flat
 
@@ -265,9 +256,8 @@ class TfdsSource:
         out = self.spec.standardize(ep)
         t = out.state.shape[0]
         step = out.step if out.step is not None else np.arange(t, dtype=np.int64)
-        pads = self.pads if self.images else (0, 0)
         return validate(Trajectory(self.name, ep.episode, primary, wrist, out.state, out.action, out.language,
-                                   step, out.fingers, pads))
+                                   step, out.fingers))
 
     def read(self, positions: Iterable[int]) -> Iterator[Item]:
         """Items for `positions` (an iterable of split positions, possibly endless), in that order."""

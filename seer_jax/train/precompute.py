@@ -84,7 +84,7 @@ def precompute_features(cfg: Config, out_dir: str, splits: Sequence[str] = ("tra
         writer = None
         for split in splits:
             t0 = time.perf_counter()
-            source = TfdsSource(entry, d.data_dir, split, m.image_size, (0, 0), num_parallel_reads=d.num_parallel_reads,
+            source = TfdsSource(entry, d.data_dir, split, m.image_size, num_parallel_reads=d.num_parallel_reads,
                                 skip_bad=d.skip_bad)
             if writer is None:
                 writer = FeatureStoreWriter(

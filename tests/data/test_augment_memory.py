@@ -57,6 +57,13 @@ def test_random_shift_is_a_crop_of_the_edge_padded_frame(mode, assembly, tiny):
     it.close()
 
 
+@pytest.mark.parametrize("pad", [0, 1, 3])
+def test_pad_edge_is_numpys_edge_mode(pad):
+    frames = np.random.default_rng(pad).integers(0, 256, (3, 5, 7, 3), dtype=np.uint8)
+    np.testing.assert_array_equal(aug.pad_edge(frames, pad),
+                                  np.pad(frames, ((0, 0), (pad, pad), (pad, pad), (0, 0)), mode="edge"))
+
+
 def test_no_augmentation_gives_the_frames(tiny):
     trajs = [gradient_trajectory(0, 5)]
     it = from_trajectories(trajs, tiny(), batch_size=4, seed=0, augment=False)
