@@ -8,7 +8,7 @@ position in the split: `EpisodeIndex` finds every record's byte range by walking
 run's remainder) with `FixedLengthRecordDataset`, parses them with the dataset's own FeaturesDict, drops
 filtered episodes before decoding, and decodes and resizes (CLIP-style) the two views it needs with
 `num_workers` parallel calls, order preserved. The random shift's edge padding happens later, once, when a
-trajectory enters a window pool (it cost a fifth of this stage's CPU here, in TensorFlow).
+trajectory enters a window pool (in TensorFlow it cost this stage 13 % more CPU: docs/data.md).
 
 Bad input: a failed decode or parse stops the stream at that episode; the episode is then re-read
 eagerly to name the key and step at fault. With `skip_bad` it is counted as skipped and reading resumes
