@@ -7,16 +7,17 @@ interpreter lock; worker processes hold none.
 Memory: the pools' frames live in a frame arena, segments of `SEGMENT_FRAMES` frame slots (both padded
 views of one step per slot), each an anonymous shared file (`os.memfd_create`) whose descriptor went to
 every worker over a Unix socket when it was added. A trajectory that enters a window pool has its frames
-copied into free slots and edge-padded there (`augment.fill_edges`); one that leaves gives its slots back once the batch in progress is done, and the
-next trajectories reuse them. Segments are added when the free slots run out and kept, so after the pools
-first fill, entering a trajectory is a copy into memory already faulted in, in the producer and in every
-worker (a fresh shared file per trajectory cost the producer about 4x the copy in page faults). The
-batches' image arrays are shared files too, and so is a task table of B rows (frame slots, crop offsets,
-whether the window has a wrist view) that the producer rewrites for every batch. Per batch, worker w
-gets rows [lo, hi) of the table in one small message and answers when its crops are written; meanwhile
-the producer fills the batch's small arrays itself. Nothing is named under /dev/shm, so a container's
-/dev/shm size does not bound the pool, and nothing is left behind when a process dies: the kernel frees a
-file with its last mapping.
+copied into free slots and edge-padded there (`augment.fill_edges`); one that leaves gives its slots back
+once the batch in progress is done, and the next trajectories reuse them. Segments are added when the
+free slots run out and kept, so once the pools have filled, entering a trajectory is a copy into memory
+already faulted in, in the producer and in every worker (a fresh shared file per trajectory had its
+pages allocated and zeroed at first touch, in the serial producer thread). The batches' image arrays are
+shared files too, and so is a task table of B rows (frame slots, crop offsets, whether the window has a
+wrist view) that the producer rewrites for every batch. Per batch, worker w gets rows [lo, hi) of the
+table in one small message and answers when its crops are written; meanwhile the producer fills the
+batch's small arrays itself. Nothing is named under /dev/shm, so a container's /dev/shm size does not
+bound the pool, and nothing is left behind when a process dies: the kernel frees a file with its last
+mapping.
 
 A batch array the loader drops is unmapped from the workers once the batch in progress is done; the
 loader's own mappings (and so the batches the consumer holds) stay. Workers run

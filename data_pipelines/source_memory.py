@@ -1,6 +1,7 @@
 """Trajectories held in memory (already in the frame schema) as a source: tests, demos, small tools.
 
-Images of any size are resized CLIP-style to the model size on read, as the TFDS reader does; every trajectory is validated first, so bad input stops with the same messages.
+Images of any size are resized CLIP-style to the model size on read, as the TFDS reader does; every
+trajectory is validated first, so bad input stops with the same messages.
 """
 
 from __future__ import annotations
