@@ -153,3 +153,25 @@ def test_crop_bandwidth_script_copies_the_crops_and_reports_both_worker_kinds(tm
         for r in runs:
             window_bytes = 13 * 2 * cb.S * cb.S * 3
             assert r["gb_per_s_written"] == pytest.approx(r["windows_per_s"] * window_bytes / 1e9, rel=0.02)
+
+
+def test_mae_attention_script_times_xla_and_records_cudnn_where_missing(tmp_path):
+    import sys
+    from pathlib import Path
+
+    import jax
+
+    sys.path.insert(0, str(Path(__file__).parents[1] / "experiments" / "gpu"))
+    import mae_attention
+
+    out = tmp_path / "mae.json"
+    assert mae_attention.main([str(out), "--frames", "2", "--image-size", "32", "--steps", "1"]) == 0
+    report = json.loads(out.read_text())
+    assert report["config"]["tokens"] == 5 and report["commit"]
+    runs = report["runs"]
+    assert runs["xla"]["ms_median"] > 0 and runs["xla"]["frames_per_s"] > 0
+    cudnn = ["cudnn_odd_length", "cudnn_padded_to_even", "cudnn_odd_length_tanh_gelu"]
+    if jax.default_backend() == "cpu":
+        assert all("cuDNN" in runs[k]["error"] for k in cudnn)
+    else:
+        assert all(runs[k]["rel_err_vs_xla"] < 0.05 for k in cudnn[:2])

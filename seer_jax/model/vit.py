@@ -8,7 +8,8 @@ shuffle at mask ratio 0 is skipped (only the permutation-invariant resampler rea
 `fp8=True` runs the blocks' projections (q|k|v, output, both MLP layers: about 95 % of its FLOPs at 224 px)
 through `layers.fp8_dot_general`: both operands rounded to float8_e4m3fn under per-tensor dynamic scales.
 The patch embedding, LayerNorms, attention scores and sums stay in `dtype`. The encoder is frozen, so no
-gradient passes through the rounding.
+gradient passes through the rounding. For the same reason cuDNN's attention runs at the odd 1 + P tokens
+(197 at 224 px) without the padding that its backward kernel would need (`layers.attention`).
 """
 
 from __future__ import annotations
@@ -43,5 +44,6 @@ class MAEViT(nn.Module):
         x = jnp.concatenate([jnp.broadcast_to(cls.astype(self.dtype), (n, 1, self.width)), x], axis=1)
         for i in range(self.depth):
             x = Block(self.num_heads, self.mlp_ratio, "gelu", ln_eps=1e-6, impl=self.impl, dtype=self.dtype,
-                      dot_general=fp8_dot_general if self.fp8 else None, name=f"blocks_{i}")(x)
+                      dot_general=fp8_dot_general if self.fp8 else None, forward_only=True,
+                      name=f"blocks_{i}")(x)
         return nn.LayerNorm(epsilon=1e-6, dtype=self.dtype, name="norm")(x)

@@ -1,0 +1,88 @@
+"""The frozen MAE's forward by attention path: XLA, cuDNN padded to even lengths, cuDNN at the odd length.
+
+  python experiments/gpu/mae_attention.py OUT.json [--frames 1280]
+
+ViT-B/16 at 224 px has 1 + 196 = 197 tokens. Through cuDNN, trainable blocks pad odd lengths to even ones
+for the backward kernel (`layers.even_length_attention`); the frozen MAE runs the kernel at 197
+(`forward_only`). This times the MAE alone at the train step's frame count (B=64 x K=10 x 2 views), in one
+process, each path compiled alone: median of 10 calls after one, frames/s, and the relative error of
+each path's features against XLA's. One diagnostic row swaps the MAE's exact GELU for the tanh
+approximation (not what Seer runs) to show what the exact GELU costs. A path that fails (cuDNN without a
+GPU) is recorded with its error.
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import json
+import os
+import sys
+import time
+
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+sys.path.insert(0, ROOT)
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+from seer_jax import bench  # noqa: E402
+from seer_jax.model import layers, vit  # noqa: E402
+
+
+def measure(params, x, impl: str, ref=None, steps: int = 10) -> tuple[dict, jax.Array | None]:
+    try:
+        f = jax.jit(vit.MAEViT(impl=impl, dtype=jnp.bfloat16).apply)
+        t = time.perf_counter()
+        out = f(params, x).block_until_ready()
+        compile_s = time.perf_counter() - t
+        times = []
+        for _ in range(steps):
+            t = time.perf_counter()
+            f(params, x).block_until_ready()
+            times.append(time.perf_counter() - t)
+    except Exception as e:  # noqa: BLE001 - recorded: cuDNN needs a GPU
+        return {"error": f"{type(e).__name__}: {str(e)[:300]}"}, None
+    ms = 1e3 * float(np.median(times))
+    row = {"ms_median": round(ms, 3), "frames_per_s": round(x.shape[0] / ms * 1e3, 1), "compile_s": round(compile_s, 1)}
+    if ref is not None:
+        a, b = np.asarray(ref, np.float32), np.asarray(out, np.float32)
+        row["rel_err_vs_xla"] = float(np.linalg.norm(a - b) / np.linalg.norm(a))
+    return row, out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("out")
+    ap.add_argument("--frames", type=int, default=1280)
+    ap.add_argument("--image-size", type=int, default=224)
+    ap.add_argument("--steps", type=int, default=10)
+    args = ap.parse_args(argv)
+    s = args.image_size
+    x = jnp.asarray(np.random.default_rng(1).normal(size=(args.frames, s, s, 3)), jnp.bfloat16)
+    params = jax.jit(vit.MAEViT().init)(jax.random.key(0), x[:1])
+    rows = {}
+    rows["xla"], ref = measure(params, x, "xla", steps=args.steps)
+    rows["cudnn_odd_length"], _ = measure(params, x, "cudnn", ref, args.steps)  # what the MAE runs
+    attention = layers.attention
+    layers.attention = functools.partial(attention, forward_only=False)  # the trainable blocks' path
+    rows["cudnn_padded_to_even"], _ = measure(params, x, "cudnn", ref, args.steps)
+    layers.attention = attention
+    exact = layers.ACTIVATIONS["gelu"]
+    layers.ACTIVATIONS["gelu"] = layers.ACTIVATIONS["gelu_tanh"]  # diagnostic only
+    rows["cudnn_odd_length_tanh_gelu"], _ = measure(params, x, "cudnn", ref, args.steps)
+    layers.ACTIVATIONS["gelu"] = exact
+    report = {"benchmark": "mae_attention", **bench.environment(),
+              "config": {"model": "MAEViT ViT-B/16", "image_size": s, "frames": args.frames, "dtype": "bfloat16",
+                         "tokens": 1 + (s // 16) ** 2, "steps": args.steps},
+              "runs": rows}
+    os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
+    with open(args.out, "w") as f:
+        json.dump(report, f, indent=1)
+    print(json.dumps(rows, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
