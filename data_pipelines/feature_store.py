@@ -29,6 +29,7 @@ or another `vision_dtype` are not what the model's own encoder would compute.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import io
 import json
@@ -43,7 +44,8 @@ FORMAT = "seer-jax/features/1"
 METADATA = "features.json"
 DTYPES = ("float16", "float32")
 # ModelConfig fields that decide what the frozen encoder computes.
-ENCODER_FIELDS = ("image_size", "patch_size", "vit_width", "vit_depth", "vit_heads", "vit_mlp_ratio", "vision_dtype")
+ENCODER_FIELDS = ("image_size", "patch_size", "vit_width", "vit_depth", "vit_heads", "vit_mlp_ratio", "vision_dtype",
+                  "vision_fp8", "vision_gelu")
 SHAPE_FIELDS = ("image_size", "patch_size", "vit_width")
 
 
@@ -124,7 +126,10 @@ class FeatureStore:
 
     def _config_diffs(self, model_cfg, fields) -> list[str]:
         stored, want = self.meta["encoder"], encoder_config(model_cfg)
-        return [f"model.{k}: store {stored[k]!r}, model {want[k]!r}" for k in fields if stored[k] != want[k]]
+        # a field missing from an older store had its default (the option did not exist or was not recorded)
+        default = {f.name: f.default for f in dataclasses.fields(model_cfg)}
+        return [f"model.{k}: store {stored.get(k, default[k])!r}, model {want[k]!r}" for k in fields
+                if stored.get(k, default[k]) != want[k]]
 
     def check_model(self, model_cfg) -> None:
         """Stop when the stored shapes cannot feed `model_cfg` (image size, patch size, MAE width)."""

@@ -17,6 +17,7 @@ from typing import Any
 # CLIP image statistics: the reference normalises every frame with them (not ImageNet's).
 CLIP_MEAN = (0.48145466, 0.4578275, 0.40821073)
 CLIP_STD = (0.26862954, 0.26130258, 0.27577711)
+VISION_GELU = {"exact": "gelu", "tanh": "gelu_tanh"}  # model.vision_gelu -> layers.ACTIVATIONS name
 
 
 @dataclass(frozen=True)
@@ -69,6 +70,10 @@ class ModelConfig:
     # features then differ from `vision_dtype`'s by the tolerance in tests/model/test_fp8.py. Not faster
     # with jax 0.11.2 on an H100, which emits no FP8 matmuls for it (experiments/results/perf.md).
     vision_fp8: bool = False
+    # The frozen MAE's GELU: "exact" (erf, as the MAE was trained) or "tanh" (its approximation: the MAE
+    # alone 1.20x faster on an H100, features within the tolerance in tests/model/test_vision_gelu.py;
+    # experiments/results/perf.md).
+    vision_gelu: str = "exact"
     compute_dtype: str = "float32"
     attention_impl: str = "xla"  # "xla" or "cudnn" (jax.nn.dot_product_attention implementation)
     # Recompute each backbone and foresight-decoder block in the backward pass instead of keeping its
@@ -89,6 +94,8 @@ class ModelConfig:
             raise ValueError(f"atten_goal {self.atten_goal} must be < seq_len {self.seq_len}")
         if self.attention_impl not in ("xla", "cudnn"):
             raise ValueError(f"attention_impl must be 'xla' or 'cudnn', got {self.attention_impl!r}")
+        if self.vision_gelu not in VISION_GELU:
+            raise ValueError(f"vision_gelu must be one of {sorted(VISION_GELU)}, got {self.vision_gelu!r}")
 
     @property
     def state_dim(self) -> int:

@@ -2,19 +2,18 @@
 
   python experiments/gpu/mae_attention.py OUT.json [--frames 1280]
 
-ViT-B/16 at 224 px has 1 + 196 = 197 tokens. Through cuDNN, trainable blocks pad odd lengths to even ones
-for the backward kernel (`layers.even_length_attention`); the frozen MAE runs the kernel at 197
-(`forward_only`). This times the MAE alone at the train step's frame count (B=64 x K=10 x 2 views), in one
-process, each path compiled alone: median of 10 calls after one, frames/s, and the relative error of
-each path's features against XLA's. One diagnostic row swaps the MAE's exact GELU for the tanh
-approximation (not what Seer runs) to show what the exact GELU costs. A path that fails (cuDNN without a
-GPU) is recorded with its error.
+ViT-B/16 at 224 px has 1 + 196 = 197 tokens. Through cuDNN, every block pads odd lengths to even ones for
+cuDNN's backward kernel (`layers.even_length_attention`), the frozen MAE too, though it is never
+differentiated. This times the MAE alone at the train step's frame count (B=64 x K=10 x 2 views), in one
+process, each path compiled alone: median of `--steps` calls after one, frames/s, and the relative error
+of each path's features against XLA's. The odd-length row replaces the padding with the plain call; one
+diagnostic row also swaps the MAE's exact GELU for the tanh approximation (not what Seer runs), to show
+what the exact GELU costs. A path that fails (cuDNN without a GPU) is recorded with its error.
 """
 
 from __future__ import annotations
 
 import argparse
-import functools
 import json
 import os
 import sys
@@ -29,6 +28,11 @@ import numpy as np  # noqa: E402
 
 from seer_jax import bench  # noqa: E402
 from seer_jax.model import layers, vit  # noqa: E402
+
+
+def odd_length_attention(q, k, v, mask=None, *, implementation: str = "cudnn"):
+    """cuDNN at the lengths given (forward only), in place of `layers.even_length_attention`."""
+    return jax.nn.dot_product_attention(q, k, v, mask=mask, implementation=implementation)
 
 
 def measure(params, x, impl: str, ref=None, steps: int = 10) -> tuple[dict, jax.Array | None]:
@@ -64,15 +68,13 @@ def main(argv=None) -> int:
     params = jax.jit(vit.MAEViT().init)(jax.random.key(0), x[:1])
     rows = {}
     rows["xla"], ref = measure(params, x, "xla", steps=args.steps)
-    rows["cudnn_odd_length"], _ = measure(params, x, "cudnn", ref, args.steps)  # what the MAE runs
-    attention = layers.attention
-    layers.attention = functools.partial(attention, forward_only=False)  # the trainable blocks' path
-    rows["cudnn_padded_to_even"], _ = measure(params, x, "cudnn", ref, args.steps)
-    layers.attention = attention
-    exact = layers.ACTIVATIONS["gelu"]
+    rows["cudnn_padded_to_even"], _ = measure(params, x, "cudnn", ref, args.steps)  # what Seer runs
+    padded, exact = layers.even_length_attention, layers.ACTIVATIONS["gelu"]
+    layers.even_length_attention = odd_length_attention
+    rows["cudnn_odd_length"], _ = measure(params, x, "cudnn", ref, args.steps)
     layers.ACTIVATIONS["gelu"] = layers.ACTIVATIONS["gelu_tanh"]  # diagnostic only
     rows["cudnn_odd_length_tanh_gelu"], _ = measure(params, x, "cudnn", ref, args.steps)
-    layers.ACTIVATIONS["gelu"] = exact
+    layers.even_length_attention, layers.ACTIVATIONS["gelu"] = padded, exact
     report = {"benchmark": "mae_attention", **bench.environment(),
               "config": {"model": "MAEViT ViT-B/16", "image_size": s, "frames": args.frames, "dtype": "bfloat16",
                          "tokens": 1 + (s // 16) ** 2, "steps": args.steps},

@@ -47,14 +47,11 @@ def fp8_dot_general(lhs, rhs, dimension_numbers, precision=None, preferred_eleme
                                preferred_element_type=preferred_element_type)
 
 
-def attention(q, k, v, mask=None, *, impl: str = "xla", dropout_rate: float = 0.0, dropout_rng=None,
-              forward_only: bool = False):
+def attention(q, k, v, mask=None, *, impl: str = "xla", dropout_rate: float = 0.0, dropout_rng=None):
     """Scaled dot-product attention. q (B, T, H, d), k/v (B, S, H, d), mask bool broadcastable to (B, H, T, S).
 
     With dropout on the probabilities (GPT-2 training) the scores are formed explicitly; otherwise
-    `jax.nn.dot_product_attention` runs, which can use cuDNN's fused kernel (`impl="cudnn"`). Through cuDNN,
-    odd lengths are padded to even ones for the backward kernel (`even_length_attention`), unless
-    `forward_only` (a frozen module, never differentiated) runs the kernel at the lengths given.
+    `jax.nn.dot_product_attention` runs, which can use cuDNN's fused kernel (`impl="cudnn"`).
     """
     if dropout_rate > 0.0 and dropout_rng is not None:
         scale = 1.0 / np.sqrt(q.shape[-1])
@@ -67,7 +64,7 @@ def attention(q, k, v, mask=None, *, impl: str = "xla", dropout_rate: float = 0.
         return jnp.einsum("bhts,bshd->bthd", probs, v)
     if impl == "cudnn" and q.dtype not in (jnp.bfloat16, jnp.float16):
         impl = "xla"  # cuDNN's fused kernel takes half precision only (the fp32 CLIP tower stays on XLA)
-    if impl == "cudnn" and not forward_only:
+    if impl == "cudnn":
         return even_length_attention(q, k, v, mask)
     return jax.nn.dot_product_attention(q, k, v, mask=mask, implementation=impl)
 
@@ -111,7 +108,6 @@ class SelfAttention(nn.Module):
     proj_init: Initializer = xavier
     dtype: jnp.dtype = jnp.float32
     dot_general: Callable | None = None  # of the projections; None: jax.lax.dot_general
-    forward_only: bool = False  # never differentiated (a frozen module): see `attention`
 
     @nn.compact
     def __call__(self, x, mask=None, deterministic: bool = True):
@@ -122,7 +118,7 @@ class SelfAttention(nn.Module):
         q, k, v = jnp.split(qkv.reshape(b, t, 3, self.num_heads, head_dim), 3, axis=2)
         rng = None if deterministic or self.dropout_rate == 0.0 else self.make_rng("dropout")
         out = attention(q[:, :, 0], k[:, :, 0], v[:, :, 0], mask, impl=self.impl,
-                        dropout_rate=self.dropout_rate, dropout_rng=rng, forward_only=self.forward_only)
+                        dropout_rate=self.dropout_rate, dropout_rng=rng)
         return nn.Dense(width, use_bias=self.use_bias, kernel_init=self.proj_init, dtype=self.dtype,
                         dot_general=self.dot_general, name="proj")(out.reshape(b, t, width))
 
@@ -159,7 +155,6 @@ class Block(nn.Module):
     proj_init: Initializer = xavier
     dtype: jnp.dtype = jnp.float32
     dot_general: Callable | None = None  # of every projection (attention and MLP); None: jax.lax.dot_general
-    forward_only: bool = False  # never differentiated (a frozen module): see `attention`
 
     @nn.compact
     def __call__(self, x, mask=None, deterministic: bool = True):
@@ -167,8 +162,7 @@ class Block(nn.Module):
         h = nn.LayerNorm(epsilon=self.ln_eps, dtype=self.dtype, name="norm1")(x)
         h = SelfAttention(self.num_heads, dropout_rate=self.attn_dropout_rate, impl=self.impl,
                           kernel_init=self.kernel_init, proj_init=self.proj_init, dtype=self.dtype,
-                          dot_general=self.dot_general, forward_only=self.forward_only,
-                          name="attn")(h, mask, deterministic)
+                          dot_general=self.dot_general, name="attn")(h, mask, deterministic)
         x = x + drop(h, deterministic=deterministic)
         h = nn.LayerNorm(epsilon=self.ln_eps, dtype=self.dtype, name="norm2")(x)
         h = Mlp(self.mlp_ratio * x.shape[-1], self.activation, kernel_init=self.kernel_init,

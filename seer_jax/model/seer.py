@@ -16,7 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import linen as nn
 
-from seer_jax.config import CLIP_MEAN, CLIP_STD, ModelConfig
+from seer_jax.config import CLIP_MEAN, CLIP_STD, VISION_GELU, ModelConfig
 from seer_jax.model import attention_mask
 from seer_jax.model.backbone import GPT2Backbone
 from seer_jax.model.clip_text import CLIPTextEncoder
@@ -42,7 +42,7 @@ class Seer(nn.Module):
         c = self.cfg
         vdt, cdt, impl, d = jnp.dtype(c.vision_dtype), jnp.dtype(c.compute_dtype), c.attention_impl, c.hidden_dim
         self.vision_encoder = MAEViT(c.patch_size, c.vit_width, c.vit_depth, c.vit_heads, c.vit_mlp_ratio, impl, vdt,
-                                     c.vision_fp8)
+                                     c.vision_fp8, VISION_GELU[c.vision_gelu])
         self.text_encoder = CLIPTextEncoder(c.text_vocab_size, c.text_context, c.text_width, c.text_layers,
                                             c.text_heads, c.text_embed_dim, impl)
         self.perceiver_resampler = PerceiverResampler(c.num_resampler_query, c.resampler_depth, c.resampler_heads,

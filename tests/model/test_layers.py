@@ -41,35 +41,3 @@ def test_even_length_attention_equals_attention(t, s, masked):
     for a, b in zip(g_padded, g_plain):
         np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5)
 
-
-
-def test_cudnn_pads_odd_lengths_except_in_the_frozen_mae(monkeypatch):
-    """Which lengths reach cuDNN's kernel: trainable blocks pad 5 tokens to 6 (the backward needs even
-    lengths); the frozen MAE runs at 1 + 4 = 5. The kernel is stood in for by XLA's, recording its calls."""
-    from seer_jax.model.layers import Block
-    from seer_jax.model.vit import MAEViT
-
-    xla_attention = jax.nn.dot_product_attention
-    calls = []
-
-    def recorded(q, k, v, *args, implementation=None, **kw):
-        calls.append((implementation, q.shape[1], k.shape[1]))
-        return xla_attention(q, k, v, *args, implementation="xla", **kw)
-
-    monkeypatch.setattr(jax.nn, "dot_product_attention", recorded)
-    images = jax.random.normal(jax.random.key(0), (3, 32, 32, 3))
-    mae = MAEViT(16, 32, 2, 2, impl="cudnn", dtype=jnp.bfloat16)
-    params = mae.init(jax.random.key(1), images)
-    calls.clear()
-    out = mae.apply(params, images)
-    assert calls == [("cudnn", 5, 5)] * 2
-    calls.clear()
-    ref = MAEViT(16, 32, 2, 2, impl="xla", dtype=jnp.bfloat16).apply(params, images)
-    np.testing.assert_array_equal(out, ref)
-    calls.clear()
-    x = jax.random.normal(jax.random.key(2), (3, 5, 32), jnp.bfloat16)
-    block = Block(2, impl="cudnn", dtype=jnp.bfloat16)
-    block_params = block.init(jax.random.key(3), x)
-    calls.clear()
-    block.apply(block_params, x)
-    assert calls == [("cudnn", 6, 6)]

@@ -132,3 +132,28 @@ def test_two_steps_from_features_match_pixels(data, tmp_path):
         for step in steps:
             for term in ("total", "arm", "gripper", "image"):
                 assert b[step][term] == pytest.approx(a[step][term], rel=1e-4), (split, step, term)
+
+
+def test_the_encoder_check_reads_the_mae_options_and_older_stores(data, tmp_path):
+    import shutil
+    from pathlib import Path
+
+    written = next(p for p in Path(data["features"]).iterdir() if (p / "features.json").exists())
+    store = FeatureStore(data["features"], written.name)
+    model = get_preset("tiny").model
+    fingerprint = store.meta["encoder_fingerprint"]
+    store.check_encoder(model, fingerprint)  # the encoder that wrote it
+    for field in ("model.vision_gelu=tanh", "model.vision_fp8=true"):
+        with pytest.raises(FeatureStoreError, match=f"{field.split('=')[0]}: store"):
+            store.check_encoder(override(get_preset("tiny"), [field]).model, fingerprint)
+    # a store written before these fields were recorded had their defaults
+    old = tmp_path / written.name
+    shutil.copytree(written, old)
+    meta = json.loads((old / "features.json").read_text())
+    for k in ("vision_gelu", "vision_fp8"):
+        meta["encoder"].pop(k)
+    (old / "features.json").write_text(json.dumps(meta))
+    older = FeatureStore(str(tmp_path), written.name)
+    older.check_encoder(model, fingerprint)
+    with pytest.raises(FeatureStoreError, match="model.vision_gelu: store 'exact', model 'tanh'"):
+        older.check_encoder(override(get_preset("tiny"), ["model.vision_gelu=tanh"]).model, fingerprint)
