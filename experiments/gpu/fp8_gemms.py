@@ -17,7 +17,6 @@ import json
 import os
 import re
 import sys
-import time
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 sys.path.insert(0, ROOT)
@@ -49,11 +48,7 @@ def measure(params, x, fp8: bool, ref=None) -> tuple[dict, jax.Array]:
     targets = re.findall(r'custom_call_target="([^"]+)"', hlo)
     f8_lines = [line for line in hlo.splitlines() if "custom-call" in line and "f8e4m3" in line]
     out = f(params, x).block_until_ready()
-    times = []
-    for _ in range(10):
-        t = time.perf_counter()
-        f(params, x).block_until_ready()
-        times.append(time.perf_counter() - t)
+    times = bench.time_steps(lambda: f(params, x), 10, warmup=0)
     ms = 1e3 * float(np.median(times))
     row = {"custom_call_targets": {k: targets.count(k) for k in sorted(set(targets))},
            "custom_calls_with_f8_operands": len(f8_lines), "ms_median": round(ms, 3),

@@ -41,11 +41,7 @@ def measure(params, x, impl: str, ref=None, steps: int = 10) -> tuple[dict, jax.
         t = time.perf_counter()
         out = f(params, x).block_until_ready()
         compile_s = time.perf_counter() - t
-        times = []
-        for _ in range(steps):
-            t = time.perf_counter()
-            f(params, x).block_until_ready()
-            times.append(time.perf_counter() - t)
+        times = bench.time_steps(lambda: f(params, x), steps, warmup=0)
     except Exception as e:  # noqa: BLE001 - recorded: cuDNN needs a GPU
         return {"error": f"{type(e).__name__}: {str(e)[:300]}"}, None
     ms = 1e3 * float(np.median(times))
