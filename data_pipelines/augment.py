@@ -65,7 +65,7 @@ class EdgePadding:
         self.pads = tuple(pads)
 
     def enter(self, traj):
-        if not any(self.pads) or traj.primary is None or traj.primary.shape[1] == 0:
+        if not any(self.pads):
             return traj
         wrist = None if traj.wrist is None else pad_edge(traj.wrist, self.pads[1])
         return replace(traj, primary=pad_edge(traj.primary, self.pads[0]), wrist=wrist, pads=self.pads)

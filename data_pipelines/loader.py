@@ -27,7 +27,8 @@ in frozen-feature mode the feature store's dtype and encoder fingerprint): save 
 
 A background thread builds batches ahead. The random-shift crops are written by worker processes over
 shared memory (`DataConfig.assembly="processes"`, `data_pipelines.assembly`; "auto", the default,
-where the platform allows) or by the loader's threads ("threads"); the batches are the same. Call `close()` to stop the thread and the processes.
+where the platform allows) or by the loader's threads ("threads"); the batches are the same. Call
+`close()` to stop the thread and the processes.
 """
 
 from __future__ import annotations
@@ -135,9 +136,9 @@ class SeerIterator:
         self.normalizers = [Normalizer(d.normalization, src.spec.fixed_scale, s.get("action") if s else None)
                             for src, s in zip(sources, stats)]
         self.stats = stats
-        # Pools keep their trajectories edge-padded for the random shift: in the crop processes' arena, or
-        # padded in place for the threads.
-        store = self._crops or aug.EdgePadding(self.augment.pads)
+        # Pixel pools keep their trajectories edge-padded for the random shift: in the crop processes' arena,
+        # or padded in place for the threads. Frozen-feature pools keep the stored frames as they are.
+        store = self._crops or (None if self.features else aug.EdgePadding(self.augment.pads))
         self.pools = [WindowPool(src, self.window, math.ceil(d.shuffle_buffer * p), seed * 1009 + i, store)
                       for i, (src, p) in enumerate(zip(sources, self.probs))]
         self._executor = ThreadPoolExecutor(self.num_workers, thread_name_prefix="seer-batch")

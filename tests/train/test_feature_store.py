@@ -99,7 +99,9 @@ def test_pixel_augmentation_is_refused(data, tmp_path):
         make_iterator(shifted, batch_size=4, process_index=0, process_count=1)
     with pytest.raises(TrainError, match="without pixel augmentation"):
         train(override(shifted, FAST), tmp_path / "run", stop_at=1, progress=False, tensorboard=False)
-    make_iterator(shifted, batch_size=4, process_index=0, process_count=1, augment=False).close()  # validation
+    val = make_iterator(shifted, batch_size=4, process_index=0, process_count=1, augment=False)  # validation
+    assert next(val)["foresight_frames"].shape[-3:] == (32, 32, 3)  # stored frames, never padded
+    val.close()
 
 
 def test_a_store_of_another_encoder_is_refused(data, tmp_path):
