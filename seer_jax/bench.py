@@ -10,6 +10,10 @@ numbers are compared only within one run on one card.
          history cache (encodes only the newest frame) or without (re-encodes the K-frame window, as the
          reference); step ms percentiles, steps/s, peak device memory, compile time, counted FLOPs
   data   windows/s of the data pipeline (see data_pipelines.bench)
+
+`train` and `infer` take `--profile CALLS`: after timing, CALLS more calls run under jax.profiler, and the
+JSON gains where the device time went (`seer_jax.device_profile`: kernels per call, busy time, the gaps
+between kernels, by kernel and by Seer module).
 """
 
 from __future__ import annotations
@@ -118,30 +122,54 @@ def counted_flops(lowered) -> float | None:
 _NO_LAUNCH = {"parameter", "constant", "get-tuple-element", "tuple", "bitcast", "after-all", "opt-barrier"}
 
 
-def device_ops(compiled) -> dict:
-    """The instructions of a compiled program's entry computation by opcode, how many of them launch work
-    (on a GPU: one kernel, gemm or cuDNN call each, unless a command buffer groups them), and the launching
-    ones by the Seer method and submodule their op came from (two levels of the op name under the jitted
-    function, e.g. "Seer.predict_newest/backbone"; "other" outside the model). Counted from the optimised
-    HLO text, so it is exact for the program that runs, and needs no profiler."""
+def hlo_instructions(compiled, entry_only: bool = True) -> list[tuple[str, str, str]]:
+    """(name, opcode, module) of each instruction of a compiled program's entry computation (or, with
+    `entry_only` False, of every computation: the kernels of loop bodies and fusions too). Entry
+    instructions whose opcode is not in `_NO_LAUNCH` launch work (on a GPU: one kernel, gemm or cuDNN call
+    each, unless a command buffer groups them). The module is the Seer method and submodule the op came
+    from: the first level of its op name that names a Seer method, with any transform around it, and the
+    level under it (e.g. "Seer.predict_newest/backbone", "transpose(jvp(Seer.__call__))/backbone" for the
+    backward pass); "other" outside the model. Read from the optimised HLO text, so it is exact for the
+    program that runs, and needs no profiler."""
     text = compiled.as_text()
-    start = text.index("\nENTRY ")
-    body = text[start:text.index("\n}", start)].splitlines()[2:]
-    ops: dict[str, int] = {}
-    modules: dict[str, int] = {}
-    for line in body:
-        m = re.search(r"=\s*\S.*?\s([a-z][a-z0-9-]*)\(", line)
+    if entry_only:
+        start = text.index("\nENTRY ")
+        text = text[start:text.index("\n}", start)]
+    out = []
+    for line in text.splitlines():
+        m = re.search(r"^\s*(?:ROOT\s+)?%?([\w.\-]+)\s*=\s*\S.*?\s([a-z][a-z0-9-]*)\(", line)
         if not m:
             continue
-        op = m.group(1)
+        name = re.search(r'op_name="([^"]*)"', line)
+        levels = name.group(1).split("/") if name else []
+        first = next((i for i, level in enumerate(levels) if "Seer." in level), None)
+        out.append((m.group(1), m.group(2), "other" if first is None else "/".join(levels[first:first + 2])))
+    return out
+
+
+def device_ops(compiled) -> dict:
+    """How many instructions of `compiled`'s entry computation launch work, by opcode and by module
+    (`hlo_instructions`)."""
+    ops: dict[str, int] = {}
+    modules: dict[str, int] = {}
+    for _, op, module in hlo_instructions(compiled):
         ops[op] = ops.get(op, 0) + 1
         if op not in _NO_LAUNCH:
-            name = re.search(r'op_name="([^"]*)"', line)
-            parts = name.group(1).split("/")[1:3] if name else []
-            key = "/".join(parts) if parts and parts[0].startswith("Seer.") else "other"
-            modules[key] = modules.get(key, 0) + 1
+            modules[module] = modules.get(module, 0) + 1
     by_count = lambda d: dict(sorted(d.items(), key=lambda kv: -kv[1]))  # noqa: E731
     return {"launching": sum(modules.values()), "by_opcode": by_count(ops), "launching_by_module": by_count(modules)}
+
+
+def profile(compiled, fn, calls: int) -> dict:
+    """`seer_jax.device_profile.trace_calls` of `calls` calls of `fn`, kernels attributed to the modules of
+    `compiled` (the program `fn` runs). A profiler failure is recorded, not raised: the timings it follows
+    are kept."""
+    from seer_jax.device_profile import trace_calls
+
+    try:
+        return trace_calls(fn, calls, {name: module for name, _, module in hlo_instructions(compiled, False)})
+    except Exception as e:  # noqa: BLE001 - the profiler's plugins differ between backends and versions
+        return {"calls": calls, "error": f"{type(e).__name__}: {e}"}
 
 
 def random_batch(cfg: Config, batch_size: int, frozen_features: bool, sharding) -> dict:
@@ -178,7 +206,7 @@ def random_batch(cfg: Config, batch_size: int, frozen_features: bool, sharding) 
 
 
 def bench_train(cfg: Config, batch_size: int, steps: int, warmup: int, frozen_features: bool,
-                peak: float | None) -> dict:
+                peak: float | None, profile_calls: int = 0) -> dict:
     from seer_jax import parallel
     from seer_jax.train.optimizer import make_optimizer
     from seer_jax.train.state import abstract_state, init_state, state_shardings
@@ -221,6 +249,7 @@ def bench_train(cfg: Config, batch_size: int, steps: int, warmup: int, frozen_fe
         "peak_memory_bytes": peak_memory_bytes(),
         "flops_per_step": flops, "flops_counted_on": flops_counted_on, "achieved_tflops": achieved,
         "peak_tflops": peak, "mfu": achieved / peak if achieved and peak else None,
+        **({"profile": profile(compiled, run, profile_calls)} if profile_calls else {}),
     }
 
 
@@ -258,7 +287,7 @@ def observations(m, num_worlds: int, count: int = 16, seed: int = 0) -> list[dic
 
 
 def bench_infer(cfg: Config, batch_size: int, steps: int, warmup: int, cache_history: bool = True,
-                params=None) -> dict:
+                params=None, profile_calls: int = 0) -> dict:
     """Time `seer_jax.policy.jitted_step` (one control step of `batch_size` worlds) on device-resident inputs.
 
     Random-init weights (seed 0) unless `params` are given; random text features; the execution mode of
@@ -299,6 +328,7 @@ def bench_infer(cfg: Config, batch_size: int, steps: int, warmup: int, cache_his
         **step_stats(times), "steps_per_s": 1.0 / statistics.median(times),
         "peak_memory_bytes": peak_memory_bytes(), "flops_per_step": counted_flops(lowered),
         "device_ops": device_ops(compiled),
+        **({"profile": profile(compiled, run, profile_calls)} if profile_calls else {}),
     }
 
 
@@ -333,15 +363,16 @@ def _check_steps(args) -> None:
 def run_train(args) -> int:
     cfg = _resolve(args)
     _check_steps(args)
-    _write(bench_train(cfg, args.batch_size, args.steps, args.warmup, args.frozen_features, args.peak_tflops),
-           args.out)
+    _write(bench_train(cfg, args.batch_size, args.steps, args.warmup, args.frozen_features, args.peak_tflops,
+                       args.profile), args.out)
     return 0
 
 
 def run_infer(args) -> int:
     cfg = _resolve(args)
     _check_steps(args)
-    _write(bench_infer(cfg, args.batch_size, args.steps, args.warmup, cache_history=not args.no_cache), args.out)
+    _write(bench_infer(cfg, args.batch_size, args.steps, args.warmup, cache_history=not args.no_cache,
+                       profile_calls=args.profile), args.out)
     return 0
 
 
@@ -368,6 +399,9 @@ def _common(p: argparse.ArgumentParser, batch_size: int) -> None:
     p.add_argument("--steps", type=int, default=20, help="timed steps (median reported; at least 20)")
     p.add_argument("--warmup", type=int, default=3)
     p.add_argument("--allow-few-steps", action="store_true", help="permit fewer than 20 timed steps (smoke tests)")
+    p.add_argument("--profile", type=int, default=0, metavar="CALLS",
+                   help="after timing, trace CALLS more calls with jax.profiler and add where the device time "
+                        "went (kernels, busy time, gaps, by module) to the JSON")
 
 
 def register(subparsers, name: str, help_text: str) -> None:

@@ -162,6 +162,7 @@ class TrainConfig:
     eps: float = 1e-8
     grad_clip: float = 0.1
     clip_per_microbatch: bool = False  # True reproduces the reference (clips each micro-batch)
+    flat_optimizer: bool = False  # the update over one raveled vector of all trainable tensors (optax.flatten)
     precision: str = "bf16"  # "bf16" compute with fp32 master weights, or "fp32"
     arm_weight: float = 1.0
     gripper_weight: float = 0.01

@@ -6,6 +6,10 @@ stepped once per optimizer step (the first step runs at LR 0, as the reference).
 applied to the effective-batch gradient here; `clip_per_microbatch` moves it into the accumulation loop
 (`seer_jax.train.step`), which is what the reference does. The frozen encoders are never given to the
 optimizer, so it keeps no state for them.
+
+`train.flat_optimizer` runs the same update over one vector that holds every trainable tensor raveled
+(`optax.flatten`): a few large kernels instead of a few per tensor. Its state is that one vector's, so a
+checkpoint written with it resumes only with it.
 """
 
 from __future__ import annotations
@@ -24,7 +28,8 @@ def lr_schedule(tcfg: TrainConfig) -> optax.Schedule:
 
 
 def make_optimizer(tcfg: TrainConfig) -> optax.GradientTransformation:
-    adamw = optax.adamw(lr_schedule(tcfg), b1=tcfg.b1, b2=tcfg.b2, eps=tcfg.eps, weight_decay=tcfg.weight_decay)
+    optimizer = optax.adamw(lr_schedule(tcfg), b1=tcfg.b1, b2=tcfg.b2, eps=tcfg.eps,
+                            weight_decay=tcfg.weight_decay)
     if tcfg.grad_clip > 0 and not tcfg.clip_per_microbatch:
-        return optax.chain(optax.clip_by_global_norm(tcfg.grad_clip), adamw)
-    return adamw
+        optimizer = optax.chain(optax.clip_by_global_norm(tcfg.grad_clip), optimizer)
+    return optax.flatten(optimizer) if tcfg.flat_optimizer else optimizer
