@@ -358,6 +358,8 @@ def _write(result: dict, out: str | None) -> None:
 def _check_steps(args) -> None:
     if args.steps < 20 and not args.allow_few_steps:
         raise SystemExit(f"seer-jax bench {args.bench}: time at least 20 steps (--steps), or pass --allow-few-steps")
+    if args.profile < 0:
+        raise SystemExit(f"seer-jax bench {args.bench}: --profile takes a number of calls >= 0, got {args.profile}")
 
 
 def run_train(args) -> int:

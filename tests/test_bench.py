@@ -15,7 +15,7 @@ def _infer(tmp_path, *extra):
 
 
 def test_bench_infer_cached_and_uncached(tmp_path):
-    results = {True: _infer(tmp_path), False: _infer(tmp_path, "--no-cache")}
+    results = {True: _infer(tmp_path, "--profile", "2"), False: _infer(tmp_path, "--no-cache")}
     for cache, r in results.items():
         assert r["kind"] == "infer" and r["device"] and r["commit"] and r["jax"]
         assert r["config"]["preset"] == "tiny" and r["config"]["batch_size"] == 1
@@ -32,6 +32,9 @@ def test_bench_infer_cached_and_uncached(tmp_path):
         assert ops["by_opcode"]["parameter"] > 0 and ops["launching"] > 0
         assert sum(ops["launching_by_module"].values()) == ops["launching"]
         assert ops["launching_by_module"]["Seer.predict_newest/backbone"] > 0
+    # the profiler ran after the timing (on the CPU its trace has no device kernels to count)
+    prof = results[True]["profile"]
+    assert prof["calls"] == 2 and "error" not in prof and "profile" not in results[False]
     # counted on the HLO: the cached step encodes one frame, the uncached one all K = 4
     assert results[False]["flops_per_step"] > 2 * results[True]["flops_per_step"]
 
@@ -59,6 +62,8 @@ def test_device_ops_count_the_launching_instructions():
 def test_bench_infer_needs_20_steps_unless_allowed(tmp_path):
     with pytest.raises(SystemExit, match="at least 20 steps"):
         main(["bench", "infer", "--preset", "tiny", "--steps", "2", "--out", str(tmp_path / "x.json")])
+    with pytest.raises(SystemExit, match="--profile takes"):
+        main(["bench", "infer", "--preset", "tiny", "--profile", "-1", "--out", str(tmp_path / "x.json")])
 
 
 def test_train_flops_counted_on_cpu_scale_with_batch_and_drop_without_pixels():

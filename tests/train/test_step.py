@@ -62,6 +62,23 @@ def test_accumulation_averages_micro_batches(setup):
     jax.tree.map(lambda x, y: np.testing.assert_allclose(x, y, rtol=1e-6, atol=1e-8), twice, once)
 
 
+def test_flat_optimizer_updates_as_the_per_tensor_one(setup):
+    """`train.flat_optimizer`: one raveled state vector, sharded over an FSDP mesh, the same two updates
+    (clip, AdamW, weight decay, schedule) as the per-tensor optimizer."""
+    cfg, params, local = setup
+    mesh = parallel.make_mesh(4, 2)
+    flat_cfg = override(cfg, ["train.flat_optimizer=true"])
+    state = st.abstract_state(flat_cfg, opt.make_optimizer(flat_cfg.train))
+    trainable = split_frozen(params)[0]
+    size = sum(x.size for x in jax.tree.leaves(trainable))
+    assert [x.shape for x in jax.tree.leaves(state.opt_state) if x.ndim] == [(size,), (size,)]  # mu, nu
+    per_tensor, m = _two_steps(cfg, mesh, params, local)
+    flat, m_flat = _two_steps(flat_cfg, mesh, params, local)
+    assert m_flat[1]["grad_norm"] == pytest.approx(m[1]["grad_norm"], rel=1e-5)
+    assert max(jax.tree.leaves(jax.tree.map(lambda a, b: float(np.abs(a - b).max()), per_tensor, trainable))) > 0
+    jax.tree.map(lambda x, y: np.testing.assert_allclose(x, y, rtol=1e-5, atol=1e-7), flat, per_tensor)
+
+
 @pytest.mark.slow
 def test_clip_per_microbatch_clips_the_running_sum(setup):
     cfg, params, local = setup
