@@ -1,6 +1,8 @@
 """Test setup: an 8-device CPU platform (mesh tests), CPU-only TensorFlow, and the gpu/slow markers."""
 
 import os
+import re
+import shutil
 
 os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=8")
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
@@ -38,11 +40,44 @@ def pytest_sessionfinish(session, exitstatus):
     _EXIT_STATUS["status"] = int(exitstatus)
 
 
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        pass
+    return True
+
+
+def _remove_stale_basetemps(config) -> None:
+    """What pytest's own exit handlers do, which os._exit skips: release this run's lock on its temporary
+    folder, and remove older runs' folders beyond `tmp_path_retention_count` whose process has ended. Kept
+    folders once filled the CI machine's disk (2 GB a run)."""
+    factory = getattr(config, "_tmp_path_factory", None)
+    if factory is None or factory._given_basetemp is not None or factory._basetemp is None:
+        return
+    current = factory._basetemp
+    (current / ".lock").unlink(missing_ok=True)
+    number = lambda d: int(re.fullmatch(r"pytest-(\d+)", d.name).group(1))  # noqa: E731
+    older = sorted((d for d in current.parent.glob("pytest-*") if re.fullmatch(r"pytest-\d+", d.name)
+                    and d.is_dir() and not d.is_symlink() and d != current), key=number, reverse=True)
+    keep = max(int(config.getini("tmp_path_retention_count")) - 1, 0)
+    for d in older[keep:]:
+        try:
+            owner = int((d / ".lock").read_text())
+        except (OSError, ValueError):
+            owner = None
+        if owner is None or not _alive(owner):
+            shutil.rmtree(d, ignore_errors=True)
+
+
 @pytest.hookimpl(trylast=True)
 def pytest_unconfigure(config):
     if "status" in _EXIT_STATUS:
         import sys
 
+        _remove_stale_basetemps(config)
         sys.stdout.flush()
         sys.stderr.flush()
         os._exit(_EXIT_STATUS["status"])
