@@ -34,6 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from seer_jax.config import Config, get_preset, override, to_dict
+from seer_jax.device_profile import seer_module, trace_calls
 
 # bf16 dense matrix peak used for MFU, TFLOP/s. The H100/H200 figure is the one the performance issue uses
 # (what these cards sustain on large bf16 matmuls); pass --peak-tflops to use another.
@@ -127,9 +128,8 @@ def hlo_instructions(compiled, entry_only: bool = True) -> list[tuple[str, str, 
     `entry_only` False, of every computation: the kernels of loop bodies and fusions too). Entry
     instructions whose opcode is not in `_NO_LAUNCH` launch work (on a GPU: one kernel, gemm or cuDNN call
     each, unless a command buffer groups them). The module is the Seer method and submodule the op came
-    from: the first level of its op name that names a Seer method, with any transform around it, and the
-    level under it (e.g. "Seer.predict_newest/backbone", "transpose(jvp(Seer.__call__))/backbone" for the
-    backward pass); "other" outside the model. Read from the optimised HLO text, so it is exact for the
+    from (`seer_jax.device_profile.seer_module` of its op name, e.g. "Seer.predict_newest/backbone",
+    "transpose(jvp(Seer.__call__))/backbone" for a backward pass); "other" outside the model. Read from the optimised HLO text, so it is exact for the
     program that runs, and needs no profiler."""
     text = compiled.as_text()
     if entry_only:
@@ -141,9 +141,7 @@ def hlo_instructions(compiled, entry_only: bool = True) -> list[tuple[str, str, 
         if not m:
             continue
         name = re.search(r'op_name="([^"]*)"', line)
-        levels = name.group(1).split("/") if name else []
-        first = next((i for i, level in enumerate(levels) if "Seer." in level), None)
-        out.append((m.group(1), m.group(2), "other" if first is None else "/".join(levels[first:first + 2])))
+        out.append((m.group(1), m.group(2), (seer_module(name.group(1)) if name else None) or "other"))
     return out
 
 
@@ -164,8 +162,6 @@ def profile(compiled, fn, calls: int) -> dict:
     """`seer_jax.device_profile.trace_calls` of `calls` calls of `fn`, kernels attributed to the modules of
     `compiled` (the program `fn` runs). A profiler failure is recorded, not raised: the timings it follows
     are kept."""
-    from seer_jax.device_profile import trace_calls
-
     try:
         return trace_calls(fn, calls, {name: module for name, _, module in hlo_instructions(compiled, False)})
     except Exception as e:  # noqa: BLE001 - the profiler's plugins differ between backends and versions

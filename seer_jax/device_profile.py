@@ -26,6 +26,26 @@ STREAM_THREAD = "Stream"
 TOP = 15
 
 
+def seer_module(op_name: str) -> str | None:
+    """The Seer method and submodule an XLA op name comes from: the first level that names a Seer method,
+    with any transform around it, and the level under it ("jit(step)/transpose(jvp(Seer.__call__))/
+    backbone/..." -> "transpose(jvp(Seer.__call__))/backbone"); None outside the model."""
+    levels = op_name.split("/")
+    first = next((i for i, level in enumerate(levels) if "Seer." in level), None)
+    return None if first is None else "/".join(levels[first:first + 2])
+
+
+def _module(args: dict, module_of: dict[str, str]) -> str:
+    """The module of a kernel event: its `hlo_op` looked up in `module_of`, else any argument that carries
+    an op name (the profiler puts the name scope in some versions), else "unattributed"."""
+    if args.get("hlo_op") in module_of:
+        return module_of[args["hlo_op"]]
+    for value in args.values():
+        if isinstance(value, str) and (found := seer_module(value)):
+            return found
+    return "unattributed"
+
+
 def _intervals_union_us(intervals: list[tuple[float, float]]) -> float:
     """Total length of the union of [start, end) intervals."""
     total, end = 0.0, float("-inf")
@@ -44,6 +64,8 @@ def summarize(events: list[dict], calls: int, module_of: dict[str, str] | None =
 
     `module_of` maps an HLO instruction name (the kernel event's `hlo_op` argument) to the module that
     launched it (`seer_jax.bench.hlo_instructions`); kernels it does not name count as "unattributed".
+    Kernels that XLA runs inside a command buffer carry the command buffer's name, not their own: profile
+    with `XLA_FLAGS=--xla_gpu_enable_command_buffer=` for a full attribution by module.
     """
     if calls < 1:
         raise ValueError(f"calls must be >= 1, got {calls}")
@@ -57,8 +79,7 @@ def summarize(events: list[dict], calls: int, module_of: dict[str, str] | None =
     by_kernel: dict[str, list] = {}
     by_module: dict[str, list] = {}
     for e in kernels:
-        op = (e.get("args") or {}).get("hlo_op", "")
-        for table, key in ((by_kernel, e["name"]), (by_module, (module_of or {}).get(op, "unattributed"))):
+        for table, key in ((by_kernel, e["name"]), (by_module, _module(e.get("args") or {}, module_of or {}))):
             row = table.setdefault(key, [0, 0.0])
             row[0] += 1
             row[1] += e["dur"]

@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import pytest
 
 from seer_jax.bench import hlo_instructions
-from seer_jax.device_profile import summarize, trace_calls
+from seer_jax.device_profile import seer_module, summarize, trace_calls
 
 
 def _trace():
@@ -36,6 +36,18 @@ def test_summary_counts_stream_kernels_busy_time_and_gaps():
     assert s["top_kernels"][0] == {"name": "gemm", "per_call": 2, "ms_per_call": pytest.approx(0.015)}
     assert s["by_module"] == [{"name": "Seer.a/backbone", "per_call": 2, "ms_per_call": pytest.approx(0.020)},
                               {"name": "unattributed", "per_call": 1, "ms_per_call": pytest.approx(0.005)}]
+
+
+def test_kernels_named_by_scope_but_not_by_hlo_op_still_find_their_module():
+    events = _trace()[:5] + [{"ph": "X", "pid": 1, "tid": 10, "ts": 0.0, "dur": 4.0, "name": "k",
+                              "args": {"hlo_op": "command_buffer.1",
+                                       "name": "jit(step)/transpose(jvp(Seer.__call__))/backbone/dot"}},
+                             {"ph": "X", "pid": 1, "tid": 10, "ts": 5.0, "dur": 1.0, "name": "k2", "args": {}}]
+    s = summarize(events, 1, module_of={"fusion.1": "Seer.a/backbone"})
+    assert {r["name"]: r["per_call"] for r in s["by_module"]} == {
+        "transpose(jvp(Seer.__call__))/backbone": 1, "unattributed": 1}
+    assert seer_module("jit(f)/Seer.predict_newest/backbone/block_0") == "Seer.predict_newest/backbone"
+    assert seer_module("jit(f)/optax/adam") is None
 
 
 def test_summary_is_per_call_and_rejects_no_calls():
