@@ -98,6 +98,27 @@ def test_train_breakdown_script_times_every_part(tmp_path):
     assert all(parts[k]["flops"] > 0 for k in list(parts)[:-1])
 
 
+def test_optimizer_update_script_agrees_across_variants(tmp_path):
+    """experiments/gpu/optimizer_update.py on the tiny preset: the three update variants timed and profiled,
+    the flat one launching fewer ops, all three giving the same parameters after one update."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parents[1] / "experiments" / "gpu"))
+    import optimizer_update
+
+    out = tmp_path / "opt.json"
+    assert optimizer_update.main(["--out", str(out), "--preset", "tiny", "--steps", "2", "--warmup", "1",
+                                  "--profile", "1"]) == 0
+    r = json.loads(out.read_text())
+    v = r["variants"]
+    assert list(v) == ["configured", "no_clip", "flattened"] and r["tensors"] > 10 and r["parameters"] > 0
+    assert all(x["step_ms_median"] > 0 and x["profile"]["calls"] == 1 for x in v.values())
+    assert v["flattened"]["launching_ops"] < v["no_clip"]["launching_ops"] < v["configured"]["launching_ops"]
+    assert v["configured"]["max_abs_diff_vs_configured"] == 0
+    assert max(x["max_abs_diff_vs_configured"] for x in v.values()) < 1e-5
+
+
 def test_bench_flops_cli(tmp_path, capsys):
     out = tmp_path / "flops.json"
     assert main(["bench", "flops", "--preset", "tiny", "--batch-size", "2", "--out", str(out)]) == 0

@@ -75,7 +75,8 @@ def main(argv=None) -> int:
 
         times = time_steps(run, args.steps, args.warmup)
         row = {**step_stats(times, (10, 90)), "compile_s": compile_s,
-               "launching_ops": device_ops(compiled)["launching"], "profile": profile(compiled, run, args.profile)}
+               "launching_ops": device_ops(compiled)["launching"],
+               "profile": profile(compiled, run, args.profile) if args.profile else {}}
         result["variants"][name] = row
         out.write_text(json.dumps(result, indent=1))
         print(f"{name}: {row['step_ms_median']:.3f} ms, {row['launching_ops']} ops, "
