@@ -73,8 +73,9 @@ def summarize(events: list[dict], calls: int, module_of: dict[str, str] | None =
                  if e.get("ph") == "M" and e.get("name") == "process_name"}
     threads = {(e["pid"], e["tid"]): e["args"]["name"] for e in events
                if e.get("ph") == "M" and e.get("name") == "thread_name"}
-    kernels = [e for e in events if e.get("ph") == "X" and processes.get(e["pid"], "").startswith(DEVICE_PROCESS)
-               and threads.get((e["pid"], e.get("tid")), "").startswith(STREAM_THREAD)]
+    on_device = {key: name for key, name in threads.items() if processes.get(key[0], "").startswith(DEVICE_PROCESS)}
+    kernels = [e for e in events if e.get("ph") == "X"
+               and on_device.get((e["pid"], e.get("tid")), "").startswith(STREAM_THREAD)]
     per = lambda us: round(us / calls / 1e3, 4)  # noqa: E731  µs over all calls -> ms per call
     by_kernel: dict[str, list] = {}
     by_module: dict[str, list] = {}
@@ -88,8 +89,8 @@ def summarize(events: list[dict], calls: int, module_of: dict[str, str] | None =
         rows = sorted(table.items(), key=lambda kv: -kv[1][1])[:top]
         return [{"name": k, "per_call": round(n / calls, 2), "ms_per_call": per(us)} for k, (n, us) in rows]
 
-    if not kernels:
-        return {"calls": calls, "kernels_per_call": 0, "kernel_ms_per_call": 0.0, "busy_ms_per_call": 0.0,
+    if not kernels:  # the device threads are named, in case a profiler version names its streams otherwise
+        return {"calls": calls, "device_threads": sorted(set(on_device.values())), "kernels_per_call": 0, "kernel_ms_per_call": 0.0, "busy_ms_per_call": 0.0,
                 "span_ms_per_call": 0.0, "gap_ms_per_call": 0.0, "streams": [], "top_kernels": [], "by_module": []}
     span = max(e["ts"] + e["dur"] for e in kernels) - min(e["ts"] for e in kernels)
     busy = _intervals_union_us([(e["ts"], e["ts"] + e["dur"]) for e in kernels])

@@ -61,7 +61,9 @@ def test_summary_is_per_call_and_rejects_no_calls():
 
 def test_a_trace_without_device_streams_has_no_kernels():
     s = summarize([e for e in _trace() if e.get("pid") != 1], calls=3)
-    assert s["kernels_per_call"] == 0 and s["top_kernels"] == []
+    assert s["kernels_per_call"] == 0 and s["top_kernels"] == [] and s["device_threads"] == []
+    unnamed = [e for e in _trace() if e.get("args", {}).get("name") != "Stream #7(Compute)"]
+    assert summarize(unnamed, 1)["device_threads"] == ["XLA Ops"]  # says what the device's threads are called
 
 
 def test_hlo_names_attribute_forward_and_backward_to_the_seer_module():
