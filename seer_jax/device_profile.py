@@ -107,18 +107,16 @@ def summarize(events: list[dict], calls: int, module_of: dict[str, str] | None =
     }
 
 
-def trace_calls(fn, calls: int, module_of: dict[str, str] | None = None, logdir: str | None = None) -> dict:
+def trace_calls(fn, calls: int, module_of: dict[str, str] | None = None) -> dict:
     """Profile `calls` calls of `fn()` (already compiled and warm; returns something to block on), each
-    synchronised, and `summarize` the trace. The trace files go to a temporary folder (removed) or `logdir`."""
-    with tempfile.TemporaryDirectory() as tmp:
-        root = logdir or tmp
+    synchronised, and `summarize` the trace (written to a temporary folder, removed after)."""
+    with tempfile.TemporaryDirectory() as root:
         with jax.profiler.trace(root, create_perfetto_trace=True):
             for _ in range(calls):
                 jax.block_until_ready(fn())
-        found = sorted(glob.glob(os.path.join(root, "plugins", "profile", "*", "perfetto_trace.json.gz")),
-                       key=os.path.getmtime)
+        found = glob.glob(os.path.join(root, "plugins", "profile", "*", "perfetto_trace.json.gz"))
         if not found:
             raise RuntimeError(f"jax.profiler wrote no perfetto_trace.json.gz under {root}")
-        with gzip.open(found[-1]) as f:
+        with gzip.open(found[0]) as f:
             trace = json.load(f)
     return summarize(trace["traceEvents"] if isinstance(trace, dict) else trace, calls, module_of)

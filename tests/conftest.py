@@ -54,10 +54,10 @@ def _remove_stale_basetemps(config) -> None:
     """What pytest's own exit handlers do, which os._exit skips: release this run's lock on its temporary
     folder, and remove older runs' folders beyond `tmp_path_retention_count` whose process has ended. Kept
     folders once filled the CI machine's disk (2 GB a run)."""
-    factory = getattr(config, "_tmp_path_factory", None)
-    if factory is None or factory._given_basetemp is not None or factory._basetemp is None:
+    factory = getattr(config, "_tmp_path_factory", None)  # pytest internals: skip quietly if renamed
+    current = getattr(factory, "_basetemp", None)
+    if current is None or getattr(factory, "_given_basetemp", None) is not None:
         return
-    current = factory._basetemp
     (current / ".lock").unlink(missing_ok=True)
     number = lambda d: int(re.fullmatch(r"pytest-(\d+)", d.name).group(1))  # noqa: E731
     older = sorted((d for d in current.parent.glob("pytest-*") if re.fullmatch(r"pytest-\d+", d.name)

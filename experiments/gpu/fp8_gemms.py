@@ -17,6 +17,7 @@ import json
 import os
 import re
 import sys
+import time
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 sys.path.insert(0, ROOT)
@@ -42,21 +43,29 @@ def explicit_fp8_dot_general(lhs, rhs, dimension_numbers, precision=None, prefer
     return (y * (sl * sr)).astype(preferred_element_type or lhs.dtype)
 
 
+def time_forward(f, params, x, steps: int, ref=None, ref_name: str = "bf16") -> tuple[dict, jax.Array]:
+    """Time the MAE forward `f(params, x)`: its first call (compile included), then the median of `steps`
+    calls; ms, frames/s and, against the features `ref`, the relative error (Frobenius). Shared by the MAE
+    experiments (this one, mae_attention.py)."""
+    t = time.perf_counter()
+    out = f(params, x).block_until_ready()
+    first_s = time.perf_counter() - t
+    ms = 1e3 * float(np.median(bench.time_steps(lambda: f(params, x), steps, warmup=0)))
+    row = {"ms_median": round(ms, 3), "frames_per_s": round(x.shape[0] / ms * 1e3, 1), "compile_s": round(first_s, 1)}
+    if ref is not None:
+        a, b = np.asarray(ref, np.float32), np.asarray(out, np.float32)
+        row[f"rel_err_vs_{ref_name}"] = float(np.linalg.norm(a - b) / np.linalg.norm(a))
+    return row, out
+
+
 def measure(params, x, fp8: bool, ref=None) -> tuple[dict, jax.Array]:
     f = jax.jit(vit.MAEViT(dtype=jnp.bfloat16, fp8=fp8).apply)
     hlo = f.lower(params, x).compile().as_text()
     targets = re.findall(r'custom_call_target="([^"]+)"', hlo)
     f8_lines = [line for line in hlo.splitlines() if "custom-call" in line and "f8e4m3" in line]
-    out = f(params, x).block_until_ready()
-    times = bench.time_steps(lambda: f(params, x), 10, warmup=0)
-    ms = 1e3 * float(np.median(times))
-    row = {"custom_call_targets": {k: targets.count(k) for k in sorted(set(targets))},
-           "custom_calls_with_f8_operands": len(f8_lines), "ms_median": round(ms, 3),
-           "frames_per_s": round(x.shape[0] / ms * 1e3, 1)}
-    if ref is not None:
-        a, b = np.asarray(ref, np.float32), np.asarray(out, np.float32)
-        row["rel_err_vs_bf16"] = float(np.linalg.norm(a - b) / np.linalg.norm(a))
-    return row, out
+    row, out = time_forward(f, params, x, 10, ref)
+    return {"custom_call_targets": {k: targets.count(k) for k in sorted(set(targets))},
+            "custom_calls_with_f8_operands": len(f8_lines), **row}, out
 
 
 def main(argv=None) -> int:

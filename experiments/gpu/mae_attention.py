@@ -7,7 +7,7 @@ cuDNN's backward kernel (`layers.even_length_attention`), the frozen MAE too, th
 differentiated. This times the MAE alone at the train step's frame count (B=64 x K=10 x 2 views), in one
 process, each path compiled alone: median of `--steps` calls after one, frames/s, and the relative error
 of each path's features against XLA's. The odd-length row replaces the padding with the plain call; one
-diagnostic row also swaps the MAE's exact GELU for the tanh approximation (not what Seer runs), to show
+row also runs the tanh approximation of GELU instead of the exact one (`model.vision_gelu=tanh`), to show
 what the exact GELU costs. A path that fails (cuDNN without a GPU) is recorded with its error.
 """
 
@@ -17,7 +17,6 @@ import argparse
 import json
 import os
 import sys
-import time
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 sys.path.insert(0, ROOT)
@@ -29,27 +28,21 @@ import numpy as np  # noqa: E402
 from seer_jax import bench  # noqa: E402
 from seer_jax.model import layers, vit  # noqa: E402
 
+from fp8_gemms import time_forward  # noqa: E402  (experiments/gpu, beside this file)
+
 
 def odd_length_attention(q, k, v, mask=None, *, implementation: str = "cudnn"):
     """cuDNN at the lengths given (forward only), in place of `layers.even_length_attention`."""
     return jax.nn.dot_product_attention(q, k, v, mask=mask, implementation=implementation)
 
 
-def measure(params, x, impl: str, ref=None, steps: int = 10) -> tuple[dict, jax.Array | None]:
+def measure(params, x, impl: str, ref=None, steps: int = 10, activation: str = "gelu"):
+    """`time_forward` of the MAE with attention `impl` and `activation`; a path that fails is recorded."""
     try:
-        f = jax.jit(vit.MAEViT(impl=impl, dtype=jnp.bfloat16).apply)
-        t = time.perf_counter()
-        out = f(params, x).block_until_ready()
-        compile_s = time.perf_counter() - t
-        times = bench.time_steps(lambda: f(params, x), steps, warmup=0)
+        f = jax.jit(vit.MAEViT(impl=impl, dtype=jnp.bfloat16, activation=activation).apply)
+        return time_forward(f, params, x, steps, ref, "xla")
     except Exception as e:  # noqa: BLE001 - recorded: cuDNN needs a GPU
         return {"error": f"{type(e).__name__}: {str(e)[:300]}"}, None
-    ms = 1e3 * float(np.median(times))
-    row = {"ms_median": round(ms, 3), "frames_per_s": round(x.shape[0] / ms * 1e3, 1), "compile_s": round(compile_s, 1)}
-    if ref is not None:
-        a, b = np.asarray(ref, np.float32), np.asarray(out, np.float32)
-        row["rel_err_vs_xla"] = float(np.linalg.norm(a - b) / np.linalg.norm(a))
-    return row, out
 
 
 def main(argv=None) -> int:
@@ -65,12 +58,11 @@ def main(argv=None) -> int:
     rows = {}
     rows["xla"], ref = measure(params, x, "xla", steps=args.steps)
     rows["cudnn_padded_to_even"], _ = measure(params, x, "cudnn", ref, args.steps)  # what Seer runs
-    padded, exact = layers.even_length_attention, layers.ACTIVATIONS["gelu"]
+    padded = layers.even_length_attention
     layers.even_length_attention = odd_length_attention
     rows["cudnn_odd_length"], _ = measure(params, x, "cudnn", ref, args.steps)
-    layers.ACTIVATIONS["gelu"] = layers.ACTIVATIONS["gelu_tanh"]  # diagnostic only
-    rows["cudnn_odd_length_tanh_gelu"], _ = measure(params, x, "cudnn", ref, args.steps)
-    layers.even_length_attention, layers.ACTIVATIONS["gelu"] = padded, exact
+    rows["cudnn_odd_length_tanh_gelu"], _ = measure(params, x, "cudnn", ref, args.steps, "gelu_tanh")
+    layers.even_length_attention = padded
     report = {"benchmark": "mae_attention", **bench.environment(),
               "config": {"model": "MAEViT ViT-B/16", "image_size": s, "frames": args.frames, "dtype": "bfloat16",
                          "tokens": 1 + (s // 16) ** 2, "steps": args.steps},
