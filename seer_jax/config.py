@@ -18,6 +18,11 @@ from typing import Any
 CLIP_MEAN = (0.48145466, 0.4578275, 0.40821073)
 CLIP_STD = (0.26862954, 0.26130258, 0.27577711)
 VISION_GELU = {"exact": "gelu", "tanh": "gelu_tanh"}  # model.vision_gelu -> layers.ACTIVATIONS name
+# The encoder modules of the parameter tree. The paper's recipes keep both frozen (pretrained MAE and CLIP);
+# `train.train_encoders` names those a run trains instead.
+ENCODERS = ("vision_encoder", "text_encoder")
+# model.text_encoder: the CLIP text tower, or a learned bag of token embeddings (`seer_jax.model.instruction`).
+TEXT_ENCODERS = ("clip", "bag_of_tokens")
 
 
 @dataclass(frozen=True)
@@ -48,7 +53,9 @@ class ModelConfig:
     vit_depth: int = 12
     vit_heads: int = 12
     vit_mlp_ratio: int = 4
-    # Text encoder: CLIP ViT-B/32 text tower.
+    # Text encoder: the CLIP ViT-B/32 text tower ("clip"), or "bag_of_tokens": the mean of learned embeddings
+    # (text_embed_dim wide) of the instruction's CLIP BPE tokens, for training without pretrained CLIP weights.
+    text_encoder: str = "clip"
     text_vocab_size: int = 49408
     text_context: int = 77
     text_width: int = 512
@@ -96,6 +103,8 @@ class ModelConfig:
             raise ValueError(f"attention_impl must be 'xla' or 'cudnn', got {self.attention_impl!r}")
         if self.vision_gelu not in VISION_GELU:
             raise ValueError(f"vision_gelu must be one of {sorted(VISION_GELU)}, got {self.vision_gelu!r}")
+        if self.text_encoder not in TEXT_ENCODERS:
+            raise ValueError(f"text_encoder must be one of {TEXT_ENCODERS}, got {self.text_encoder!r}")
 
     @property
     def state_dim(self) -> int:
@@ -145,6 +154,10 @@ class DataConfig:
     # `data_pipelines.assembly`; Linux), "threads" (one interpreter lock), or "auto" (processes where
     # the platform has memfd_create, else threads). Same batches either way.
     assembly: str = "auto"
+    # Train from a copy of the decoded data set on the devices (or in host memory), windows and augmentation
+    # gathered inside the jitted step (`seer_jax.train.resident`): "on", "off" (the TFDS loader), or "auto"
+    # (resident when the config allows it and the set fits the memory budget).
+    resident: str = "auto"
     seed: int = 42
 
 
@@ -170,6 +183,10 @@ class TrainConfig:
     loss_action: bool = True
     loss_image: bool = True
     init_from: str | None = None  # a pretraining checkpoint for fine-tuning
+    # Encoders (of ENCODERS) the optimizer trains; the others stay frozen, and a frozen encoder must hold
+    # loaded weights (`init_from`: converted MAE/CLIP or a run of ours) unless `allow_random_frozen`.
+    train_encoders: tuple[str, ...] = ()
+    allow_random_frozen: bool = False
     reset_action_token: bool = False
     reset_obs_token: bool = False
     mesh_data: int = -1  # -1: all devices not used by fsdp
@@ -186,6 +203,14 @@ class TrainConfig:
             raise ValueError(f"phase must be 'pretrain' or 'finetune', got {self.phase!r}")
         if self.precision not in ("bf16", "fp32"):
             raise ValueError(f"precision must be 'bf16' or 'fp32', got {self.precision!r}")
+        unknown = [e for e in self.train_encoders if e not in ENCODERS]
+        if unknown:
+            raise ValueError(f"train_encoders: unknown module(s) {unknown}; encoders are {', '.join(ENCODERS)}")
+
+    @property
+    def frozen_encoders(self) -> tuple[str, ...]:
+        """The encoder modules held out of the optimizer."""
+        return tuple(e for e in ENCODERS if e not in self.train_encoders)
 
 
 @dataclass(frozen=True)
@@ -224,7 +249,8 @@ TINY = ModelConfig(
 SMALL = ModelConfig(
     hidden_dim=128, num_layers=4, num_heads=4, num_resampler_query=4, num_obs_token_per_image=4,
     seq_len=6, image_size=64, patch_size=16,
-    vit_width=128, vit_depth=2, vit_heads=4, text_width=64, text_layers=2, text_heads=2, text_embed_dim=64,
+    vit_width=128, vit_depth=2, vit_heads=4, text_encoder="bag_of_tokens", text_width=64, text_layers=2, text_heads=2,
+    text_embed_dim=64,
     resampler_depth=2, resampler_heads=4, resampler_dim_head=32, decoder_depth=1, decoder_heads=4,
     vision_dtype="float32",
 )
@@ -284,20 +310,24 @@ def _presets() -> dict[str, Config]:
         _ft(batch=512, grad_accum=4, reset_action_token=True, reset_obs_token=True),
         EvalConfig(suite="real", temporal_ensembling=True))
     # CPU shapes for tests and the demo.
+    # `tiny` is the shape of the unit tests: its frozen encoders may stay at random init.
     p["tiny"] = Config("tiny", TINY, DataConfig(window=TINY.seq_len + 3, rgb_pad=2, gripper_pad=1),
-                       _ft(lr=1e-3, batch=8, warmup=10, total=200, grad_clip=1.0))
+                       _ft(lr=1e-3, batch=8, warmup=10, total=200, grad_clip=1.0, allow_random_frozen=True))
     p["tiny_pretrain"] = Config(
         "tiny_pretrain", replace(TINY, seq_len=6, atten_goal=2, atten_goal_state=True, atten_only_obs=True),
         DataConfig(window=7, goal_offset=2, rgb_pad=2, gripper_pad=1),
-        _pt(lr=1e-3, batch=8, warmup=10, total=200, grad_clip=1.0))
+        _pt(lr=1e-3, batch=8, warmup=10, total=200, grad_clip=1.0, allow_random_frozen=True))
+    # `small` trains on the playtable without pretrained weights: both encoders train end to end, and the
+    # instruction is a learned bag of token embeddings (a randomly initialised text tower does not separate
+    # the tasks' instructions, and one trained from scratch collapses; docs/playtable.md).
     p["small"] = Config("small", SMALL, DataConfig(window=SMALL.seq_len + 3, rgb_pad=4, gripper_pad=2),
-                        _ft(lr=1e-3, batch=32, warmup=50, total=1500, grad_clip=1.0))
+                        _ft(lr=1e-3, batch=32, warmup=50, total=1500, grad_clip=1.0, train_encoders=ENCODERS))
     # `small` pretraining on language-free play (the reference's recipe: goal image and state, [INV] sees
     # observations only); K = 6 + atten_goal, so a `small` fine-tune slices its timestep embedding 8 -> 6.
     p["small_pretrain"] = Config(
         "small_pretrain", replace(SMALL, seq_len=SMALL.seq_len + 2, **{**PRETRAIN_FLAGS, "atten_goal": 2}),
         DataConfig(window=SMALL.seq_len + 5, goal_offset=2, rgb_pad=4, gripper_pad=2, language="no lang"),
-        _pt(lr=1e-3, batch=32, warmup=50, total=1500, grad_clip=1.0))
+        _pt(lr=1e-3, batch=32, warmup=50, total=1500, grad_clip=1.0, train_encoders=ENCODERS))
     return p
 
 
@@ -326,6 +356,15 @@ def _coerce(value: str, current: Any, where: str) -> Any:
         return type(current)(value)
     except ValueError:
         raise ValueError(f"{where}: expected {type(current).__name__}, got {value!r}") from None
+
+
+def is_override(token: str) -> bool:
+    """Whether a command-line token is an override `section.field=value` of a config section (model, data,
+    train, eval); `override` then checks the field."""
+    path, eq, _ = token.partition("=")
+    section, dot, key = path.partition(".")
+    sections = {f.name for f in dataclasses.fields(Config) if f.name != "name"}
+    return bool(eq and dot and key) and section in sections
 
 
 def override(cfg: Config, assignments: list[str]) -> Config:

@@ -188,7 +188,7 @@ def run(args: argparse.Namespace) -> int:
     with _stage("4/4 write the report", timings):
         summary = {**environment(), "timings": timings, "tasks": "all 33" if tasks is None else ", ".join(tasks),
                    "data": data, "config": to_dict(cfg),
-                   "params": parameter_report(cfg.model), "train": result, "eval": ev}
+                   "params": parameter_report(cfg), "train": result, "eval": ev}
         (out / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
         report = write_report(out, summary)
     print(f"\nAvg. Len on variant D: seer {ev['seer']['avg_len']:.2f}, expert {ev['expert']['avg_len']:.2f}, "

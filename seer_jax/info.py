@@ -4,16 +4,19 @@ from __future__ import annotations
 
 import argparse
 import json
+from pathlib import Path
 
 from seer_jax.config import PRESETS, get_preset, to_dict
 
 
-def parameter_report(model_cfg) -> dict:
-    """{"trainable": N, "frozen": N, "modules": {name: {"params": N, "trainable": bool}}} without allocating."""
-    from seer_jax.model.seer import FROZEN_MODULES, count_params, param_shapes
+def parameter_report(cfg) -> dict:
+    """{"trainable": N, "frozen": N, "modules": {name: {"params": N, "trainable": bool}}} of a Config, without
+    allocating; frozen are the encoders its `train.train_encoders` leaves out."""
+    from seer_jax.model.seer import count_params, param_shapes
 
-    shapes = param_shapes(model_cfg)
-    modules = {k: {"params": count_params(v), "trainable": k not in FROZEN_MODULES} for k, v in sorted(shapes.items())}
+    shapes = param_shapes(cfg.model)
+    frozen = cfg.train.frozen_encoders
+    modules = {k: {"params": count_params(v), "trainable": k not in frozen} for k, v in sorted(shapes.items())}
     return {
         "trainable": sum(m["params"] for m in modules.values() if m["trainable"]),
         "frozen": sum(m["params"] for m in modules.values() if not m["trainable"]),
@@ -30,6 +33,29 @@ def _print_report(name: str, report: dict) -> None:
     print(f"  {'frozen':<{width}}  {report['frozen']:>13,}  ({report['frozen'] / 1e6:.2f} M)")
 
 
+def _checkpoint(args: argparse.Namespace) -> int:
+    """What a checkpoint holds (no arrays read) and, with --config, the config stored in it."""
+    path = Path(args.checkpoint).expanduser().absolute()
+    if not path.exists():  # before JAX and Orbax load
+        raise SystemExit(f"seer-jax info: checkpoint directory {path} does not exist")
+    from seer_jax.train.checkpoint import CheckpointError, CheckpointManager, describe_checkpoint
+
+    try:
+        info = describe_checkpoint(path)
+        if args.config:
+            with CheckpointManager(info["directory"], read_only=True) as manager:
+                config = to_dict(manager.restore(info["step"], load_params=False)["config"])
+    except CheckpointError as e:
+        raise SystemExit(f"seer-jax info: {e}") from None
+    if args.json:
+        print(json.dumps({**info, "config": config} if args.config else info, indent=2))
+        return 0
+    print("\n".join(f"{k}: {v}" for k, v in info.items()))
+    if args.config:
+        print(json.dumps(config, indent=2))
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
     if args.list_presets:
         for name, cfg in PRESETS.items():
@@ -39,18 +65,14 @@ def run(args: argparse.Namespace) -> int:
                   f"lr={t.lr:g} batch={t.batch_size}")
         return 0
     if args.checkpoint:
-        from seer_jax.train.checkpoint import describe_checkpoint
-
-        info = describe_checkpoint(args.checkpoint)
-        print(json.dumps(info, indent=2) if args.json else "\n".join(f"{k}: {v}" for k, v in info.items()))
-        return 0
+        return _checkpoint(args)
     if not args.preset:
         raise SystemExit("seer-jax info: give --preset NAME, --checkpoint DIR or --list-presets")
     try:
         cfg = get_preset(args.preset)
     except KeyError as e:
         raise SystemExit(f"seer-jax info: {e.args[0]}")
-    report = parameter_report(cfg.model)
+    report = parameter_report(cfg)
     if args.json:
         print(json.dumps(report if not args.config else {**report, "config": to_dict(cfg)}, indent=2))
     else:
@@ -63,8 +85,9 @@ def run(args: argparse.Namespace) -> int:
 def register(subparsers, name: str, help_text: str) -> None:
     p = subparsers.add_parser(name, help=help_text, description=help_text)
     p.add_argument("--preset", help="a preset name (see --list-presets)")
-    p.add_argument("--checkpoint", help="a seer-jax checkpoint directory")
+    p.add_argument("--checkpoint", help="a seer-jax checkpoint: its root, a run directory or one step's directory")
     p.add_argument("--list-presets", action="store_true", help="list the named presets")
     p.add_argument("--json", action="store_true", help="machine-readable output")
-    p.add_argument("--config", action="store_true", help="also print the preset's full config")
+    p.add_argument("--config", action="store_true",
+                   help="also print the full config: the preset's, or the one stored in --checkpoint")
     p.set_defaults(func=run)

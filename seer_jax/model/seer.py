@@ -4,8 +4,9 @@ Shapes (B batch, K history, H = W = image size, P patches, Q latents, No [FRS] p
   images (B, K, 2, H, W, 3) CLIP-normalised pixels, view 0 primary/static, view 1 wrist
   state (B, K, 7|8); text token ids (B, 77) or precomputed CLIP text features (B, 512)
   -> arm (B, K, A, 6), gripper_logits (B, K, A, 1), foresight (B, K, 2, P, 3 p^2)
-The frozen encoders (MAE ViT, CLIP text) live in the parameter tree as `vision_encoder` and
-`text_encoder`; training freezes them through the optimizer mask. The text is encoded once per sample.
+The encoders (MAE ViT; CLIP text tower or a learned bag of token embeddings) live in the parameter tree as
+`vision_encoder` and `text_encoder`; training freezes those not in `train.train_encoders` by holding them out
+of the optimizer (`split_frozen`). The text is encoded once per sample.
 The stages are separate methods so a policy can cache per-frame tokens (`encode_images`) across steps.
 """
 
@@ -16,17 +17,16 @@ import jax.numpy as jnp
 import numpy as np
 from flax import linen as nn
 
-from seer_jax.config import CLIP_MEAN, CLIP_STD, VISION_GELU, ModelConfig
+from seer_jax.config import CLIP_MEAN, CLIP_STD, ENCODERS, VISION_GELU, ModelConfig
 from seer_jax.model import attention_mask
 from seer_jax.model.backbone import GPT2Backbone
 from seer_jax.model.clip_text import CLIPTextEncoder
 from seer_jax.model.heads import ActionDecoder, ForesightDecoder
+from seer_jax.model.instruction import BagOfTokens
 from seer_jax.model.layers import xavier
 from seer_jax.model.resampler import PerceiverResampler
 from seer_jax.model.state_encoder import StateEncoder
 from seer_jax.model.vit import MAEViT
-
-FROZEN_MODULES = ("vision_encoder", "text_encoder")
 
 
 def clip_normalize(images: jax.Array) -> jax.Array:
@@ -43,8 +43,11 @@ class Seer(nn.Module):
         vdt, cdt, impl, d = jnp.dtype(c.vision_dtype), jnp.dtype(c.compute_dtype), c.attention_impl, c.hidden_dim
         self.vision_encoder = MAEViT(c.patch_size, c.vit_width, c.vit_depth, c.vit_heads, c.vit_mlp_ratio, impl, vdt,
                                      c.vision_fp8, VISION_GELU[c.vision_gelu])
-        self.text_encoder = CLIPTextEncoder(c.text_vocab_size, c.text_context, c.text_width, c.text_layers,
-                                            c.text_heads, c.text_embed_dim, impl)
+        if c.text_encoder == "bag_of_tokens":
+            self.text_encoder = BagOfTokens(c.text_vocab_size, c.text_context, c.text_embed_dim)
+        else:
+            self.text_encoder = CLIPTextEncoder(c.text_vocab_size, c.text_context, c.text_width, c.text_layers,
+                                                c.text_heads, c.text_embed_dim, impl)
         self.perceiver_resampler = PerceiverResampler(c.num_resampler_query, c.resampler_depth, c.resampler_heads,
                                                       c.resampler_dim_head, c.resampler_ff_mult, impl, cdt)
         dense = lambda name: nn.Dense(d, kernel_init=xavier, name=name)
@@ -194,11 +197,12 @@ def param_shapes(cfg: ModelConfig) -> dict:
     return jax.eval_shape(Seer(cfg).init, {"params": jax.random.key(0)}, images, state, text_tokens=tokens)["params"]
 
 
-def split_frozen(params: dict) -> tuple[dict, dict]:
-    """(trainable, frozen) halves of a Seer parameter tree."""
-    frozen = {k: v for k, v in params.items() if k in FROZEN_MODULES}
-    trainable = {k: v for k, v in params.items() if k not in FROZEN_MODULES}
-    return trainable, frozen
+def split_frozen(params: dict, frozen: tuple[str, ...] = ENCODERS) -> tuple[dict, dict]:
+    """(trainable, frozen) halves of a Seer parameter tree; `frozen` names the held-out modules
+    (`TrainConfig.frozen_encoders`; by default both encoders, as the paper)."""
+    held = {k: v for k, v in params.items() if k in frozen}
+    trainable = {k: v for k, v in params.items() if k not in frozen}
+    return trainable, held
 
 
 def count_params(tree) -> int:

@@ -11,6 +11,11 @@ into place when complete, so a save killed mid-way leaves the previous steps loa
 
 Entry points: `save_checkpoint` (one-shot, for converters), `load_checkpoint`, `describe_checkpoint`, and
 `CheckpointManager`, the asynchronous manager the training loop uses (keep the last N, and every M-th step).
+
+A resumed run restores with `CheckpointManager.restore_latest`: a committed step that cannot be read (a
+truncated or unparseable file) is moved aside to `<root>_unreadable/<step>` and the previous committed step
+is restored instead, with a message saying so. Orbax stores array data without checksums, so a flipped
+byte inside an array file that still parses restores as it reads.
 """
 
 from __future__ import annotations
@@ -18,6 +23,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import os
+import shutil
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -227,6 +233,48 @@ class CheckpointManager:
             "data_state": got.get("data_state") if "data_state" in want else None,
         }
 
+    def restore_latest(self, *, set_aside: bool = False, **kwargs) -> dict:
+        """`restore` (same keyword arguments) of the newest committed step that reads, falling back to older
+        ones; the result's "skipped" lists one line for each newer step that did not read.
+
+        With `set_aside` (a writable manager: a run about to continue), each unreadable newer step is moved to
+        `<root>_unreadable/<step>`, so the run can save that step again. When no step reads, the newest
+        step's error is raised, as a `CheckpointError` naming every step tried."""
+        steps = self.all_steps()
+        if not steps:
+            raise CheckpointError(f"no complete checkpoint in {self.directory}")
+        failures: list[tuple[int, str]] = []
+        for step in reversed(steps):
+            try:
+                got = self.restore(step, **kwargs)
+            except Exception as e:  # noqa: BLE001 - Orbax and TensorStore raise bare Exceptions for bad files
+                text = str(e).strip()
+                failures.append((step, text.splitlines()[0][:300] if text else type(e).__name__))
+                continue
+            got["skipped"] = [self._skip(bad, why, step, set_aside) for bad, why in failures]
+            return got
+        tried = "; ".join(f"step {s}: {why}" for s, why in failures)
+        raise CheckpointError(f"no step in {self.directory} can be read ({tried})")
+
+    def _skip(self, step: int, why: str, restored: int, set_aside: bool) -> str:
+        line = f"checkpoint step {step} in {self.directory} cannot be read ({why})"
+        if set_aside:
+            folder = self.directory.parent / f"{self.directory.name}_unreadable"
+            aside = folder / str(step)
+            n = 1
+            while aside.exists():  # a step set aside before keeps its place
+                aside, n = folder / f"{step}.{n}", n + 1
+            if jax.process_index() == 0:
+                folder.mkdir(parents=True, exist_ok=True)
+                shutil.move(str(self.directory / str(step)), str(aside))
+            if jax.process_count() > 1:
+                from jax.experimental import multihost_utils
+
+                multihost_utils.sync_global_devices(f"seer_jax_set_aside_{step}")
+            self._manager.reload()
+            line += f"; moved it to {aside}"
+        return line + f"; restored step {restored}, the newest committed step that reads"
+
     def wait(self) -> None:
         self._manager.wait_until_finished()
 
@@ -264,18 +312,16 @@ def load_checkpoint(directory, step: int | None = None, *, shardings=None, train
 
 def describe_checkpoint(directory) -> dict:
     """What a checkpoint holds, reading no array data: steps, config name, parameter counts, items."""
-    from seer_jax.model.seer import FROZEN_MODULES
-
     root, step = resolve(directory)
     with CheckpointManager(root, read_only=True) as manager:
         steps = manager.all_steps()
         step = manager._step(step)
         meta = manager.array_metadata(step, "params")
+        config = manager.restore(step, load_params=False)["config"]
         counts = {"trainable": 0, "frozen": 0}
         for name, sub in meta.items():
             n = sum(int(np.prod(m.shape)) for m in jax.tree.leaves(sub))
-            counts["frozen" if name in FROZEN_MODULES else "trainable"] += n
-        config = manager.restore(step, load_params=False)["config"]
+            counts["frozen" if name in config.train.frozen_encoders else "trainable"] += n
         return {
             "directory": str(root),
             "steps": steps,

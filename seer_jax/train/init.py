@@ -7,10 +7,13 @@ Rules, per parameter path of the new model:
     fresh initialisation (zeros), as the reference drops those keys;
   * `timestep_embedding` (1, K_old, 1, D) with K_old > K: its first K rows (14 -> 10, 11 -> 7);
   * missing from the checkpoint: kept at the fresh initialisation and listed as missing; a missing frozen
-    encoder (`vision_encoder`, `text_encoder`) is an error, since it would never be trained;
+    encoder (one of `vision_encoder`, `text_encoder` not in `train.train_encoders`) is an error, since it
+    would never be trained;
   * any other shape difference: an error.
 Checkpoint paths the new model does not have are listed as unexpected. Nothing is skipped silently: the
 report goes to the log and to `init_report.json` beside the run.
+
+`random_frozen_encoders` is the rule that no encoder trains frozen at random init unless the config says so.
 """
 
 from __future__ import annotations
@@ -19,8 +22,7 @@ import jax
 import numpy as np
 from flax import traverse_util
 
-from seer_jax.config import TrainConfig
-from seer_jax.model.seer import FROZEN_MODULES
+from seer_jax.config import Config, TrainConfig
 
 TIMESTEP_EMBEDDING = ("timestep_embedding",)
 
@@ -56,7 +58,7 @@ def init_from(fresh: dict, loaded: dict, tcfg: TrainConfig, source: str = "check
             report["reset"].append(name)
             continue
         if path not in old:
-            if path[0] in FROZEN_MODULES:
+            if path[0] in tcfg.frozen_encoders:
                 raise InitError(f"{source} has no {name}: the frozen encoder would stay at its random "
                                 f"initialisation (convert the MAE/CLIP weights into the checkpoint first)")
             out[path] = value
@@ -77,6 +79,27 @@ def init_from(fresh: dict, loaded: dict, tcfg: TrainConfig, source: str = "check
     if missing_resets:
         raise InitError(f"cannot reset {missing_resets}: the model has no such parameter")
     return traverse_util.unflatten_dict(out), report
+
+
+def random_frozen_encoders(cfg: Config, source: Config | None = None) -> list[str]:
+    """The encoders `cfg` would hold frozen at random weights: all its frozen encoders without `init_from`,
+    or those the `init_from` checkpoint's run (its config `source`) itself held frozen at random."""
+    frozen = cfg.train.frozen_encoders
+    if source is None:
+        return list(frozen)
+    if not source.train.allow_random_frozen:
+        return []
+    return [e for e in frozen if e in source.train.frozen_encoders]
+
+
+def check_encoder_weights(cfg: Config, source: Config | None = None) -> None:
+    """Refuse, in one line, to train with a frozen encoder at random init unless `train.allow_random_frozen`."""
+    random = random_frozen_encoders(cfg, source)
+    if random and not cfg.train.allow_random_frozen:
+        where = "its random initialisation" if source is None else f"the random weights of {cfg.train.init_from}"
+        raise InitError(f"{', '.join(random)} would train frozen at {where}: load weights with train.init_from "
+                        f"(converted MAE/CLIP or a run of ours), train it with train.train_encoders="
+                        f"{','.join(random)}, or allow it with train.allow_random_frozen=true")
 
 
 def format_report(report: dict) -> str:

@@ -24,7 +24,7 @@ from seer_jax.model.seer import init_params, split_frozen
 class TrainState:
     step: jax.Array  # int32 (): optimizer steps taken
     params: Any  # the trainable half (fp32 master weights)
-    frozen: Any  # vision_encoder, text_encoder
+    frozen: Any  # the encoders not in train.train_encoders
     opt_state: Any  # optax state of `params` only
     rng: jax.Array  # uint32 key data of the run's base key
 
@@ -44,16 +44,15 @@ def training_model_config(cfg: Config) -> ModelConfig:
     return replace(cfg.model, compute_dtype=dtype)
 
 
-def state_from_params(params: dict, optimizer: optax.GradientTransformation, seed: int, step: int = 0) -> TrainState:
-    trainable, frozen = split_frozen(params)
+def state_from_params(params: dict, optimizer: optax.GradientTransformation, cfg: Config, step: int = 0) -> TrainState:
+    trainable, frozen = split_frozen(params, cfg.train.frozen_encoders)
     return TrainState(step=jnp.asarray(step, jnp.int32), params=trainable, frozen=frozen,
-                      opt_state=optimizer.init(trainable), rng=jax.random.key_data(jax.random.key(seed)))
+                      opt_state=optimizer.init(trainable), rng=jax.random.key_data(jax.random.key(cfg.train.seed)))
 
 
 def abstract_state(cfg: Config, optimizer: optax.GradientTransformation) -> TrainState:
     """The state's structure as ShapeDtypeStructs, computing nothing."""
-    return jax.eval_shape(lambda k: state_from_params(init_params(cfg.model, k), optimizer, cfg.train.seed),
-                          jax.random.key(0))
+    return jax.eval_shape(lambda k: state_from_params(init_params(cfg.model, k), optimizer, cfg), jax.random.key(0))
 
 
 def state_shardings(abstract: TrainState, mesh, min_size: int = parallel.MIN_SHARD_SIZE) -> TrainState:
@@ -72,12 +71,11 @@ def init_state(cfg: Config, optimizer: optax.GradientTransformation, shardings: 
     """A fresh state placed by `shardings`: random params from `train.seed`, or the given `params`."""
     params = fresh_params(cfg, shardings) if params is None else params
     params = jax.device_put(params, {**shardings.params, **shardings.frozen})
-    return jax.jit(lambda p: state_from_params(p, optimizer, cfg.train.seed), out_shardings=shardings,
-                   donate_argnums=0)(params)
+    return jax.jit(lambda p: state_from_params(p, optimizer, cfg), out_shardings=shardings, donate_argnums=0)(params)
 
 
-def state_from_checkpoint(params: dict, train_state: dict) -> TrainState:
+def state_from_checkpoint(params: dict, train_state: dict, cfg: Config) -> TrainState:
     """Rebuild a state from a checkpoint's `params` and `train_state` items."""
-    trainable, frozen = split_frozen(params)
+    trainable, frozen = split_frozen(params, cfg.train.frozen_encoders)
     return TrainState(step=train_state["step"], params=trainable, frozen=frozen,
                       opt_state=train_state["opt_state"], rng=train_state["rng"])
