@@ -37,6 +37,16 @@ SCENE_OBS_DIM = 24
 
 # Initial-condition codes (one int row per world), built by `seer_jax.envs.symbolic`.
 LOC_TABLE, LOC_DRAWER, LOC_SLIDER_LEFT, LOC_SLIDER_RIGHT, LOC_STACKED_TOP = 0, 1, 2, 3, 4
+# Random start poses (`PlayTableEnv.reset(..., random_start=True)`): the TCP box (in front of the cabinet, so
+# the fingers stay clear of its top board), the yaw range, and the clearance kept to everything the fingers
+# collide with (blocks, drawer front and handle, door handle, button, switch knob, desk).
+START_LO = np.array([-0.42, -0.26, 0.04])
+START_HI = np.array([0.42, 0.10, 0.30])
+START_YAW = 1.5  # rad
+START_CLEARANCE = 0.01  # m
+START_TRIES = 16  # candidate poses drawn per world; the first clear one is taken (home if none is)
+FINGER_BELOW_TCP = 0.02  # m the fingertips hang below the TCP
+FINGER_REACH = (0.053, 0.013, 0.011)  # m: the fingers' half extent along the gripper's x (open, closed) and y
 # Desk slots for blocks that start on the table (x, y); three are drawn per world, then jittered.
 TABLE_SLOTS = np.array([[-0.2, -0.19], [0.0, -0.19], [0.2, -0.19], [-0.2, -0.06], [0.0, -0.06], [0.2, -0.06]])
 
@@ -129,7 +139,7 @@ class PlayTableEnv:
         self._bb = np.array(L.block_body)
         self._lo = np.concatenate([S.WORKSPACE_LO, [-3.3, -0.8, -0.8]])
         self._hi = np.concatenate([S.WORKSPACE_HI, [3.3, 0.8, 0.8]])
-        self.reset = jax.jit(jax.vmap(self._reset_one))
+        self._reset = jax.jit(jax.vmap(self._reset_one))
         self.step = jax.jit(_batched(self._step_one))
         self.scene_state = jax.jit(jax.vmap(self._scene_one))
         self.observe = jax.jit(jax.vmap(self._observe_one))
@@ -137,7 +147,18 @@ class PlayTableEnv:
         self.finite = jax.jit(jax.vmap(self._finite_one))
 
     # ------------------------------------------------------------------ reset
-    def _reset_one(self, key: jax.Array, codes: jax.Array) -> EnvState:
+    def reset(self, keys: jax.Array, codes: jax.Array, random_start=False) -> EnvState:
+        """N worlds from keys (N,) and initial-condition rows `codes` (N, 8) (`seer_jax.envs.symbolic.encode`).
+
+        The gripper starts open within 3 cm of `scene.HOME`; `random_start` (a bool, or (N,) bools) starts
+        it instead at a random pose of `START_LO`..`START_HI` with a random yaw, open or closed (each with
+        probability 1/2), where its fingers clear every object they collide with by `START_CLEARANCE`.
+        """
+        n = keys.shape[0]
+        mask = jnp.broadcast_to(jnp.asarray(random_start, bool), (n,))
+        return self._reset(keys, codes, mask)
+
+    def _reset_one(self, key: jax.Array, codes: jax.Array, random_start: jax.Array) -> EnvState:
         """One world from an initial-condition row `codes` (see `seer_jax.envs.symbolic.encode`)."""
         L, f = self.layout, self.furniture
         k = jax.random.split(key, 8)
@@ -190,17 +211,60 @@ class PlayTableEnv:
         for i in range(3):
             a = L.block_qpos[i]
             qpos = qpos.at[a:a + 3].set(pos[i]).at[a + 3:a + 7].set(_yaw_quat(yaw[i]))
-        # Gripper near home, open.
+        # Gripper near home and open, or (random_start) at a random collision-free pose, open or closed.
         g = jnp.asarray(S.HOME) + jax.random.uniform(k[7], (3,), minval=-0.03, maxval=0.03)
         gyaw = jax.random.uniform(jax.random.fold_in(key, 1), (), minval=-0.3, maxval=0.3)
+        rg, ryaw, rgrip = self._random_pose(jax.random.fold_in(key, 2), pos, yaw, drawer_q, switch_q, slider_q, g,
+                                             gyaw)
+        g, gyaw = jnp.where(random_start, rg, g), jnp.where(random_start, ryaw, gyaw)
+        grip = jnp.where(random_start, rgrip, 1.0)
         qpos = qpos.at[self._gq].set(jnp.concatenate([g, jnp.array([gyaw, 0.0, 0.0])]))
-        qpos = qpos.at[self._fq].set(S.FINGER_RANGE[1])
+        qpos = qpos.at[self._fq].set(jnp.where(grip > 0, S.FINGER_RANGE[1], S.FINGER_RANGE[0]))
         d = self._data0.replace(qpos=qpos, qvel=jnp.zeros_like(self._data0.qvel))
-        d = d.replace(ctrl=self._ctrl(qpos[self._gq], jnp.array(1.0)))
-        state = EnvState(data=d, target=qpos[self._gq], grip=jnp.array(1.0), led=(led_on > 0).astype(jnp.float32),
+        d = d.replace(ctrl=self._ctrl(qpos[self._gq], grip))
+        state = EnvState(data=d, target=qpos[self._gq], grip=grip, led=(led_on > 0).astype(jnp.float32),
                          latched=jnp.array(False), t=jnp.array(0, jnp.int32))
         state = state.replace(data=self._place_lights(state.data, bulb_on > 0, led_on > 0))
         return state.replace(data=mjx.kinematics(self.mx, state.data))
+
+    def _finger_obstacles(self, block_pos, block_yaw, drawer_q, switch_q, slider_q):
+        """(centre xy (M, 2), half extents xy (M, 2), top z (M,)) of what the fingers collide with, as boxes
+        aligned with the world axes (yawed blocks by their bounding boxes)."""
+        f, v = self.furniture, self.variant
+        c, s_ = jnp.abs(jnp.cos(block_yaw)), jnp.abs(jnp.sin(block_yaw))
+        half = T.HALF
+        block_half = jnp.stack([c * half[:, 0] + s_ * half[:, 1], s_ * half[:, 0] + c * half[:, 1]], axis=1)
+        front = f.drawer_y - drawer_q - f.drawer_depth / 2  # the drawer front's outer face
+        fixed = [  # centre x, centre y, half x, half y, top z
+            (v.button_xy[0], v.button_xy[1], 0.024, 0.024, 0.036),
+            (v.switch_xy[0] + switch_q, v.switch_xy[1], 0.012, 0.02, 0.052),
+            (f.drawer_x, front - 0.018, S.DRAWER_HALF_W + 0.004, 0.030, 0.08),
+            (f.door_x0 + slider_q, S.CAB_FRONT_Y - 0.041, 0.006, 0.006, S.SHELF_Z + 0.115),
+        ]
+        rows = jnp.stack([jnp.stack([jnp.asarray(x, jnp.float32) for x in r]) for r in fixed])
+        centre = jnp.concatenate([block_pos[:, :2], rows[:, :2]])
+        halves = jnp.concatenate([block_half, rows[:, 2:4]])
+        top = jnp.concatenate([block_pos[:, 2] + half[:, 2], rows[:, 4]])
+        return centre, halves, top
+
+    def _random_pose(self, key, block_pos, block_yaw, drawer_q, switch_q, slider_q, home, home_yaw):
+        """(TCP xyz, yaw, grip) of a random start whose fingers clear every obstacle (see `reset`)."""
+        k1, k2, k3 = jax.random.split(key, 3)
+        tcp = jax.random.uniform(k1, (START_TRIES, 3), minval=START_LO, maxval=START_HI)
+        yaw = jax.random.uniform(k2, (START_TRIES,), minval=-START_YAW, maxval=START_YAW)
+        grip = jnp.where(jax.random.bernoulli(k3, 0.5, (START_TRIES,)), 1.0, -1.0)
+        ax = jnp.where(grip > 0, FINGER_REACH[0], FINGER_REACH[1])
+        ay = FINGER_REACH[2]
+        c, s_ = jnp.abs(jnp.cos(yaw)), jnp.abs(jnp.sin(yaw))
+        reach = jnp.stack([c * ax + s_ * ay, s_ * ax + c * ay], axis=1)  # (C, 2) the fingers' bounding box
+        centre, halves, top = self._finger_obstacles(block_pos, block_yaw, drawer_q, switch_q, slider_q)
+        gap = jnp.abs(tcp[:, None, :2] - centre[None]) - reach[:, None] - halves[None]  # (C, M, 2)
+        apart = jnp.any(gap > START_CLEARANCE, axis=-1)
+        above = tcp[:, None, 2] - FINGER_BELOW_TCP > top[None] + START_CLEARANCE
+        clear = jnp.all(apart | above, axis=1)
+        i = jnp.argmax(clear)
+        ok = clear[i]
+        return (jnp.where(ok, tcp[i], home), jnp.where(ok, yaw[i], home_yaw), jnp.where(ok, grip[i], 1.0))
 
     def _ctrl(self, gq: jax.Array, grip: jax.Array) -> jax.Array:
         """Actuator targets: gripper joints (x, y, z, yaw, pitch, roll), then both fingers."""

@@ -23,9 +23,12 @@ from seer_jax.envs import env as E
 from seer_jax.envs import scene as S
 from seer_jax.envs import tasks as T
 
-MAX_WAYPOINTS = 12
+MAX_WAYPOINTS = 13
 PHASE_TIMEOUT = 45  # control steps
 Z_SAFE = 0.14  # travel height of the TCP
+# Lateral travel stays in front of this y: behind it, at travel height, the fingers would catch the sliding
+# door's handle (it hangs at y 0.153-0.165, z 0.12-0.21) and drag the door along.
+Y_FRONT = 0.10
 OPEN, CLOSED = 1.0, -1.0
 CONTACT_SPEED = 0.5  # speed factor of strokes that push something (blocks, drawer, door, switch)
 DRAWER_FULL = 0.15  # m: a lift from the drawer first pulls it open when it is open less than this
@@ -73,6 +76,8 @@ def _extent_xy(mat: jax.Array, half: jax.Array) -> jax.Array:
 
 def _pack(rows) -> tuple[jax.Array, jax.Array]:
     n = len(rows)
+    if n > MAX_WAYPOINTS:
+        raise ValueError(f"a plan of {n} waypoints exceeds MAX_WAYPOINTS = {MAX_WAYPOINTS}")
     rows = rows + [rows[-1]] * (MAX_WAYPOINTS - n)
     return jnp.stack(rows), jnp.array(n, jnp.int32)
 
@@ -91,7 +96,7 @@ class Planner:
     # Common openings: back out of the cabinet, then rise to travel height, keeping the gripper as it is.
     def _leave(self, s):
         yaw = s.angles[2]
-        y = jnp.minimum(s.tcp[1], 0.10)
+        y = jnp.minimum(s.tcp[1], Y_FRONT)
         return [_w(s.tcp[0], y, s.tcp[2], yaw, s.grip, tol=0.02),
                 _w(s.tcp[0], y, jnp.maximum(s.tcp[2], Z_SAFE), yaw, s.grip, tol=0.02)]
 
@@ -163,11 +168,14 @@ class Planner:
             _w(b[0] + sign * 0.10, b[1], Z_SAFE, 0.0, CLOSED, tol=0.02)])
 
     def _pull_drawer(self, s):
-        """Hook the handle from above and pull the drawer to `DRAWER_OPEN_END`, then rise (5 rows)."""
+        """Hook the handle from above and pull the drawer to `DRAWER_OPEN_END`, then rise (6 rows). The hook
+        point of a closed drawer lies behind `Y_FRONT`: the gripper travels in front of it to the drawer's x
+        first, then moves in."""
         f = self.f
         x, y = f.drawer_x, f.drawer_y - s.drawer - self.handle_gap
         y_end = f.drawer_y - DRAWER_OPEN_END - self.handle_gap
-        return [_w(x, y, Z_SAFE, 0.0, CLOSED, tol=0.008),
+        return [_w(x, jnp.minimum(y, Y_FRONT), Z_SAFE, 0.0, CLOSED, tol=0.01),
+                _w(x, y, Z_SAFE, 0.0, CLOSED, tol=0.008),
                 _w(x, y, 0.075, 0.0, CLOSED, tol=0.004),
                 _w(x, y, 0.045, 0.0, CLOSED, tol=0.005),
                 _w(x, y_end, 0.045, 0.0, CLOSED, tol=0.006, speed=CONTACT_SPEED),

@@ -8,6 +8,7 @@ positions to render the cameras from), per world, for the steps each world was a
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import jax
@@ -91,7 +92,7 @@ def run_subtasks(env: PlayTableEnv, expert: ScriptedExpert, state: EnvState, tas
 
 def observe_symbolic(env: PlayTableEnv, scene: SceneState) -> list[dict | None]:
     """The symbolic state of each world read from the simulation (None where a block is nowhere known)."""
-    pred = jax.jit(jax.vmap(lambda s: _predicates(env, s)))(scene)
+    pred = _predicates_fn(env)(scene)
     pred = jax.tree_util.tree_map(np.asarray, pred)
     out = []
     for i in range(len(pred["desk"])):
@@ -116,6 +117,12 @@ def observe_symbolic(env: PlayTableEnv, scene: SceneState) -> list[dict | None]:
                 ok = False
         out.append(s if ok else None)
     return out
+
+
+@functools.lru_cache(maxsize=None)
+def _predicates_fn(env: PlayTableEnv):
+    """`_predicates` of `env`, batched and jit-compiled once per environment."""
+    return jax.jit(jax.vmap(lambda s: _predicates(env, s)))
 
 
 def _predicates(env: PlayTableEnv, s: SceneState) -> dict:
