@@ -5,7 +5,8 @@
 
 from __future__ import annotations
 
-import argparse
+import json
+import os
 
 
 def _stats(args) -> int:
@@ -45,52 +46,70 @@ def _inspect(args) -> int:
 
 
 def _precompute(args) -> int:
-    from dataclasses import replace
+    from seer_jax.train.cli import config_from_args
+
+    cfg = config_from_args(args, "data precompute-features")  # checked before JAX and TensorFlow load
 
     from data_pipelines.errors import DataError
     from data_pipelines.feature_store import FeatureStoreError
-    from seer_jax.config import get_preset, override
     from seer_jax.train.precompute import precompute_features
 
     try:
-        cfg = override(get_preset(args.config), args.overrides)
-    except (KeyError, ValueError) as e:
-        raise SystemExit(f"seer-jax data precompute-features: {e.args[0] if isinstance(e, KeyError) else e}")
-    if args.data:
-        cfg = replace(cfg, data=replace(cfg.data, datasets=tuple(args.data), mixture=None))
-    try:
-        precompute_features(cfg, args.out, args.split or ["train"], args.batch_size, args.dtype, args.overwrite)
+        precompute_features(cfg, os.path.abspath(args.out), args.split or ["train"], args.batch_size, args.dtype,
+                            args.overwrite)
     except (FeatureStoreError, DataError, FileNotFoundError) as e:
         raise SystemExit(f"seer-jax data precompute-features: {e}")
     return 0
 
 
-class _LazyBuildSim(argparse.ArgumentParser):
-    """`build-sim`'s parser, loaded only when that command runs: `seer_jax.envs.build_data` imports JAX and
-    MuJoCo, which the other data commands do not need (and MuJoCo with OSMesa crashes TensorFlow at exit)."""
+def _build_sim(args) -> int:
+    try:
+        from seer_jax.envs.build_data import build_dataset
+        from seer_jax.envs.experts import ExpertConfig
+    except ImportError as e:  # imported only here: JAX and MuJoCo, which the other data commands do not need
+        raise SystemExit(f"seer-jax data build-sim needs the MJX playtable (the sim extra: pip install "
+                         f"'seer-jax[sim]'); import failed: {e}") from None
+    variants = [v.strip() for v in args.variants.split(",") if v.strip()]
+    tasks = [t.strip() for t in args.tasks.split(",")] if args.tasks else None
+    try:
+        r = build_dataset(os.path.abspath(args.out), variants, args.episodes_per_task, args.play_episodes,
+                          args.image_size, args.seed, num_envs=args.num_envs, play_steps=args.play_steps,
+                          tasks=tasks, render_backend=args.render, overwrite=args.overwrite,
+                          expert=ExpertConfig(speed=args.expert_speed, noise=args.expert_noise))
+    except (ValueError, FileExistsError) as e:
+        raise SystemExit(f"seer-jax data build-sim: {e}") from None
+    print(json.dumps(r, indent=2))
+    return 0
 
-    def parse_known_args(self, args=None, namespace=None):
-        try:
-            from seer_jax.envs.build_data import add_parser
-        except ImportError as e:
-            reason = str(e)
 
-            def missing(_args) -> int:
-                print(f"seer-jax data build-sim needs the MJX playtable (the sim extra: pip install "
-                      f"'seer-jax[sim]'); import failed: {reason}")
-                return 2
+BUILD_SIM = """\
+Language-annotated expert demonstrations and play data of the MJX playtable, as RLDS (the sim extra).
 
-            namespace = namespace if namespace is not None else argparse.Namespace()
-            namespace.func = missing
-            return namespace, []
-        holder = argparse.ArgumentParser(prog=self.prog.rsplit(" ", 1)[0])
-        return add_parser(holder.add_subparsers()).parse_known_args(args, namespace)
+Two TFDS data sets are written under --out: playtable_demos (one episode per successful expert run of one
+task, ending at the step its detector fired) and playtable_play (--play-episodes language-free episodes of
+random valid task sequences, --play-steps long). Failed demonstrations are not written; their count is
+reported. Train on one with --data OUT/playtable_demos (docs/playtable.md)."""
 
 
 def _add_build_sim(sub) -> None:
-    p = sub.add_parser("build-sim", help="build MJX playtable demonstrations (seer_jax.envs.build_data; the sim extra)",
-                       add_help=False)
-    p.__class__ = _LazyBuildSim
+    p = sub.add_parser("build-sim", help="build MJX playtable demonstrations and play data (RLDS; the sim extra)",
+                       description=BUILD_SIM)
+    p.add_argument("--variants", default="A,B,C", help="comma-separated scene variants (A-D; default A,B,C)")
+    p.add_argument("--episodes-per-task", type=int, default=10, help="demonstrations per task and variant")
+    p.add_argument("--play-episodes", type=int, default=0, help="language-free play episodes (default 0: none)")
+    p.add_argument("--play-steps", type=int, default=240, help="steps of each play episode")
+    p.add_argument("--out", required=True, help="TFDS data dir to write into")
+    p.add_argument("--image-size", type=int, default=128, help="camera images' side in pixels (default 128)")
+    p.add_argument("--tasks", help="comma-separated subset of tasks (default: all)")
+    p.add_argument("--num-envs", type=int, default=32,
+                   help="worlds simulated together (at most what one variant needs)")
+    p.add_argument("--render", default="auto", choices=("auto", "warp", "mujoco"),
+                   help="renderer: auto picks what this machine has (seer_jax.envs.render)")
+    p.add_argument("--expert-noise", type=float, default=0.05, help="std of the experts' action noise")
+    p.add_argument("--expert-speed", type=float, default=1.0, help="the experts' speed factor (1 = nominal)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the start states, noise and play sequences")
+    p.add_argument("--overwrite", action="store_true", help="replace data sets already in --out")
+    p.set_defaults(func=_build_sim)
 
 
 def register(subparsers, name: str, help_text: str) -> None:
@@ -101,20 +120,20 @@ def register(subparsers, name: str, help_text: str) -> None:
     p = sub.add_parser("stats", help="normalization statistics of a dataset (JSON beside the data)")
     p.add_argument("dataset", help="builder dir, dataset dir or name under --data-dir; 'PATH@SPEC' names the "
                                    "standardize function")
-    p.add_argument("--data-dir", default=None)
-    p.add_argument("--split", default="train")
+    p.add_argument("--data-dir", default=None, help="TFDS data dir to look data set names up in")
+    p.add_argument("--split", default="train", help="TFDS split (slices allowed: train[:90%%]; default train)")
     p.add_argument("--out", default=None, help="JSON path (default: beside the data, else ~/.cache/seer_jax/stats)")
     p.add_argument("--max-samples", type=int, default=2_000_000, help="transitions kept for the quantiles")
     p.add_argument("--skip-bad", action="store_true", help="skip (and count) bad episodes instead of stopping")
     p.set_defaults(func=_stats)
 
     p = sub.add_parser("convert-libero", help="LIBERO *_demo.hdf5 files -> RLDS")
-    p.add_argument("hdf5_dir")
+    p.add_argument("hdf5_dir", help="the folder of a LIBERO suite's *_demo.hdf5 files")
     p.add_argument("out", help="TFDS data dir to write into")
     p.add_argument("--name", default=None, help="dataset name (default: the HDF5 folder's name)")
     p.add_argument("--reference-orientation", action="store_true",
                    help="store the reference's axis-angle-read-as-Euler orientation instead of true Euler")
-    p.add_argument("--overwrite", action="store_true")
+    p.add_argument("--overwrite", action="store_true", help="replace a data set of that name in OUT")
     p.set_defaults(func=_convert_libero)
 
     p = sub.add_parser("convert-calvin", help="a CALVIN split folder (episode_*.npz) -> RLDS")
@@ -124,28 +143,32 @@ def register(subparsers, name: str, help_text: str) -> None:
     p.add_argument("--play", choices=("outside", "all", "none"), default="outside",
                    help="language-free play segments: frames outside annotations (default), whole recordings, none")
     p.add_argument("--except-lang-idx", default=None, help="take play segments from this (N, 2) .npy instead")
-    p.add_argument("--overwrite", action="store_true")
+    p.add_argument("--overwrite", action="store_true", help="replace a data set of that name in OUT")
     p.set_defaults(func=_convert_calvin)
 
     p = sub.add_parser("inspect", help="schema, counts, ranges and a contact sheet of windows")
-    p.add_argument("path")
-    p.add_argument("--data-dir", default=None)
-    p.add_argument("--split", default="train")
+    p.add_argument("path", help="builder dir, dataset dir or name under --data-dir ('PATH@SPEC' names the "
+                                "standardize function)")
+    p.add_argument("--data-dir", default=None, help="TFDS data dir to look data set names up in")
+    p.add_argument("--split", default="train", help="TFDS split (default train)")
     p.add_argument("--episodes", type=int, default=200, help="episodes to scan (0 = all)")
     p.add_argument("--windows", type=int, default=4, help="windows on the contact sheet")
     p.add_argument("--window", type=int, default=13, help="L frames per window")
     p.add_argument("--seq-len", type=int, default=10, help="K: frames the model reads (green border)")
-    p.add_argument("--image-size", type=int, default=224)
+    p.add_argument("--image-size", type=int, default=224, help="side the views are resized to (default 224)")
     p.add_argument("--sheet", default="windows.png", help="contact sheet PNG path ('' = none)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(func=_inspect)
 
     p = sub.add_parser("precompute-features", help="run the frozen MAE encoder over data sets and store the "
                        "features for frozen-feature training (data.features_dir)")
-    p.add_argument("--config", required=True, help="the preset the features are for (its model and train.init_from "
-                   "give the encoder)")
-    p.add_argument("overrides", nargs="*", metavar="section.field=value", help="config overrides")
-    p.add_argument("--data", nargs="+", metavar="DIR", help="data sets (sets data.datasets; default: the config's)")
+    p.add_argument("--preset", "--config", dest="preset", required=True, metavar="PRESET",
+                   help="the preset the features are for (its model and train.init_from give the encoder); "
+                        "--config is the older spelling")
+    p.add_argument("overrides", nargs="*", metavar="section.field=value",
+                   help="config overrides (also accepted after --data)")
+    p.add_argument("--data", nargs="+", metavar="DIR", help="data sets (sets data.datasets; default: the config's), "
+                   "as for seer-jax train --data")
     p.add_argument("--out", required=True, help="the features directory (train with data.features_dir=OUT)")
     p.add_argument("--split", action="append", help="split to precompute (repeatable; default train)")
     p.add_argument("--batch-size", type=int, default=64, help="frames (x 2 views) per encoder call")

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from data_pipelines import paths
 from data_pipelines import standardize as std
 from data_pipelines.errors import DataError
 from data_pipelines.images import tf_resize
@@ -47,23 +48,9 @@ class Item:
 
 
 def resolve_builder_dir(entry: str, data_dir: str | None) -> tuple[str, str | None]:
-    """'ENTRY[@SPEC]' -> (builder directory, SPEC or None)."""
-    path, _, spec = entry.partition("@")
-    candidates = [path] if os.path.isabs(path) or os.path.exists(path) or "://" in path else []
-    if data_dir:
-        candidates.append(os.path.join(data_dir, path))
-    for c in candidates:
-        if tf.io.gfile.exists(os.path.join(c, "dataset_info.json")):
-            return c, spec or None
-        versions = tf.io.gfile.glob(os.path.join(c, "*", "dataset_info.json"))
-        if versions:
-            def key(p):
-                parts = os.path.basename(os.path.dirname(p)).split(".")
-                return tuple(int(x) if x.isdigit() else -1 for x in parts)
-            return os.path.dirname(max(versions, key=key)), spec or None
-    where = f" (looked in {candidates})" if candidates else " (no data_dir given and no such directory)"
-    raise FileNotFoundError(f"dataset {path!r} not found{where}: expected a TFDS builder directory with "
-                            f"dataset_info.json, a dataset directory with version folders, or a name under data_dir")
+    """'ENTRY[@SPEC]' -> (absolute builder directory, SPEC or None): `data_pipelines.paths.resolve_entry` on
+    `tf.io.gfile` (remote file systems too)."""
+    return paths.resolve_entry(entry, data_dir, exists=tf.io.gfile.exists, glob=tf.io.gfile.glob)
 
 
 def record_ranges(path: str) -> list[tuple[int, int]]:

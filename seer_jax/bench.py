@@ -1,24 +1,8 @@
-"""`seer-jax bench train | infer | data`: measured throughput, written as JSON.
-
-Every figure is measured on the machine that runs the command: a warm-up, then the median of timed steps,
-each synchronised with `block_until_ready`. The JSON records device, versions, config and git commit, so
-numbers are compared only within one run on one card.
-
-  train  the sharded train step (data loading excluded: batches are random arrays already on the devices);
-         samples/s, step ms, peak device memory, MFU from the compiled step's counted FLOPs
-  infer  one policy control step (the jitted pure step `seer_jax.policy` runs) at B=1 or a batch, with the
-         history cache (encodes only the newest frame) or without (re-encodes the K-frame window, as the
-         reference); step ms percentiles, steps/s, peak device memory, compile time, counted FLOPs
-  data   windows/s of the data pipeline (see data_pipelines.bench)
-
-`train` and `infer` take `--profile CALLS`: after timing, CALLS more calls run under jax.profiler, and the
-JSON gains where the device time went (`seer_jax.device_profile`: kernels per call, busy time, the gaps
-between kernels, by kernel and by Seer module).
-"""
+"""The measurements of `seer-jax bench train | infer | flops` (its parsers and the description of what each
+measures: `seer_jax.bench_cli`), written as JSON with device, versions, config and git commit."""
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import platform
@@ -333,7 +317,7 @@ def _resolve(args) -> Config:
         cfg = get_preset(args.preset)
     except KeyError as e:
         raise SystemExit(f"seer-jax bench: {e.args[0]}")
-    cfg = override(cfg, list(args.override))
+    cfg = override(cfg, list(args.overrides))
     if getattr(args, "precision", None):
         cfg = replace(cfg, train=replace(cfg.train, precision=args.precision))
     if args.attention:
@@ -382,47 +366,3 @@ def run_flops(args) -> int:
                        "frozen_features": args.frozen_features, "full": to_dict(cfg)},
             "flops_per_step": flops, "flops_per_sample": flops / args.batch_size}, args.out)
     return 0
-
-
-def _config_args(p: argparse.ArgumentParser, batch_size: int) -> None:
-    p.add_argument("--preset", default="seer")
-    p.add_argument("--batch-size", type=int, default=batch_size)
-    p.add_argument("--attention", choices=("xla", "cudnn"))
-    p.add_argument("--out", help="write the JSON result here")
-    p.add_argument("override", nargs="*", help="config overrides section.field=value")
-
-
-def _common(p: argparse.ArgumentParser, batch_size: int) -> None:
-    _config_args(p, batch_size)
-    p.add_argument("--steps", type=int, default=20, help="timed steps (median reported; at least 20)")
-    p.add_argument("--warmup", type=int, default=3)
-    p.add_argument("--allow-few-steps", action="store_true", help="permit fewer than 20 timed steps (smoke tests)")
-    p.add_argument("--profile", type=int, default=0, metavar="CALLS",
-                   help="after timing, trace CALLS more calls with jax.profiler and add where the device time "
-                        "went (kernels, busy time, gaps, by module) to the JSON")
-
-
-def register(subparsers, name: str, help_text: str) -> None:
-    p = subparsers.add_parser(name, help=help_text, description=__doc__)
-    sub = p.add_subparsers(dest="bench", metavar="WHAT", required=True)
-    t = sub.add_parser("train", help="train-step throughput, memory and MFU")
-    _common(t, batch_size=16)
-    t.add_argument("--precision", choices=("bf16", "fp32"))
-    t.add_argument("--frozen-features", action="store_true", help="feed precomputed MAE features (frozen-feature mode)")
-    t.add_argument("--peak-tflops", type=float, help="device peak for MFU (default: known cards)")
-    t.set_defaults(func=run_train)
-    f = sub.add_parser("flops", help="FLOPs of one train step, counted on its HLO lowered for CPU (nothing runs)")
-    _config_args(f, batch_size=16)
-    f.add_argument("--frozen-features", action="store_true", help="the frozen-feature step (no MAE forward)")
-    f.set_defaults(func=run_flops)
-    i = sub.add_parser("infer", help="policy control-step latency (warm-up >= K steps; model.* overrides apply)")
-    _common(i, batch_size=1)
-    i.add_argument("--no-cache", action="store_true",
-                   help="re-encode the whole K-frame window every step (the reference) instead of caching")
-    i.set_defaults(func=run_infer)
-    try:
-        from data_pipelines.bench import add_parser as add_data_parser
-    except ModuleNotFoundError as e:
-        sub.add_parser("data", help=f"data pipeline windows/s (unavailable: {e.name} missing)")
-    else:
-        add_data_parser(sub)

@@ -5,12 +5,12 @@ one task, from that task's start-state distribution, ending at the step the dete
 `playtable_play` (`--play-episodes` language-free episodes of random valid task sequences and random
 motion, `--play-steps` long). Tasks that need a block in hand (place, stack) first run an unrecorded lift.
 Failed demonstrations are not written; their count is reported. The step schema is what
-`data_pipelines.standardize.sim` reads (see docs/playtable.md).
+`data_pipelines.standardize.sim` reads (see docs/playtable.md). The command's parser lives in
+`data_pipelines.cli`, so its `--help` imports neither JAX nor MuJoCo.
 """
 
 from __future__ import annotations
 
-import argparse
 import io
 import json
 import os
@@ -219,35 +219,3 @@ def build_dataset(out_dir: str | os.PathLike, variants=("A", "B", "C"), episodes
         result["play_episodes"] = play_episodes
     (out / "build_sim.json").write_text(json.dumps(result, indent=2))
     return result
-
-
-def _run(args: argparse.Namespace) -> int:
-    variants = [v.strip() for v in args.variants.split(",") if v.strip()]
-    tasks = [t.strip() for t in args.tasks.split(",")] if args.tasks else None
-    r = build_dataset(args.out, variants, args.episodes_per_task, args.play_episodes, args.image_size, args.seed,
-                      num_envs=args.num_envs, play_steps=args.play_steps, tasks=tasks, render_backend=args.render,
-                      expert=ExpertConfig(speed=args.expert_speed, noise=args.expert_noise),
-                      overwrite=args.overwrite)
-    print(json.dumps(r, indent=2))
-    return 0
-
-
-def add_parser(subparsers) -> argparse.ArgumentParser:
-    p = subparsers.add_parser("build-sim", help="build MJX playtable demonstrations and play data (RLDS)",
-                              description=__doc__.splitlines()[0])
-    p.add_argument("--variants", default="A,B,C", help="comma-separated scene variants (A-D)")
-    p.add_argument("--episodes-per-task", type=int, default=10)
-    p.add_argument("--play-episodes", type=int, default=0)
-    p.add_argument("--play-steps", type=int, default=240, help="steps of each play episode")
-    p.add_argument("--out", required=True, help="TFDS data dir to write into")
-    p.add_argument("--image-size", type=int, default=128)
-    p.add_argument("--tasks", help="comma-separated subset of tasks (default: all)")
-    p.add_argument("--num-envs", type=int, default=32,
-                   help="worlds simulated together (at most what one variant needs)")
-    p.add_argument("--render", default="auto", choices=("auto", "warp", "mujoco"))
-    p.add_argument("--expert-noise", type=float, default=0.05, help="std of the experts' action noise")
-    p.add_argument("--expert-speed", type=float, default=1.0)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--overwrite", action="store_true")
-    p.set_defaults(func=_run)
-    return p

@@ -184,7 +184,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--calvin-conf", help="calvin_models/conf (default: next to the installed calvin_agent)")
     p.add_argument("--sequences", help="a JSON list of [initial_state, [subtasks]] (e.g. the reference's "
                                        "eval_sequences.json); default: calvin_agent's get_sequences")
-    p.add_argument("--chains", type=int, default=1000)
+    p.add_argument("--chains", type=int, default=1000, help="number of 5-task chains (the protocol's 1000)")
     p.add_argument("--max-steps", type=int, default=MAX_STEPS, help="control steps per subtask")
     p.add_argument("--json", help="write the metrics and per-chain results here")
     p.set_defaults(func=_run)

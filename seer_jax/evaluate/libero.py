@@ -475,15 +475,15 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         "libero", help="LIBERO (libero_10 = LIBERO-LONG) on the real environments (needs seer-jax[libero])",
         description="The reference's LIBERO protocol (6.3): init states, 5 no-op settle steps, at most 600 "
                     "steps, 128x128 agentview + eye-in-hand, temporal ensembling; per-task success with "
-                    "95 %% Wilson intervals.")
+                    "95 % Wilson intervals.")
     p.add_argument("--checkpoint", required=True, help="a Seer training checkpoint directory (or an export)")
     p.add_argument("--export", action="store_true", help="--checkpoint is an export directory")
-    p.add_argument("--suite", default="libero_10", choices=SUITES)
+    p.add_argument("--suite", default="libero_10", choices=SUITES, help="task suite (libero_10 = LIBERO-LONG)")
     p.add_argument("--trials", type=int, default=50, help="rollouts per task (init states 0..trials-1)")
     p.add_argument("--tasks", type=int, nargs="+", help="task indices (default: all)")
     p.add_argument("--num-envs", type=int, default=max(1, min(8, os.cpu_count() or 1)),
                    help="environment processes (= policy worlds)")
-    p.add_argument("--max-steps", type=int, default=MAX_STEPS)
+    p.add_argument("--max-steps", type=int, default=MAX_STEPS, help=f"control steps per episode (default {MAX_STEPS})")
     p.add_argument("--no-ensembling", action="store_true", help="execute the first chunk action instead")
     p.add_argument("--reference-first-obs", action="store_true",
                    help="feed the observation from before the settle steps first (the reference's behaviour)")

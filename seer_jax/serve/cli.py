@@ -1,4 +1,7 @@
-"""`seer-jax serve --export DIR --host 127.0.0.1 --port 8000`: serve an export over websockets."""
+"""`seer-jax export --checkpoint CKPT --out DIR` and `seer-jax serve --export DIR --port 8000`: write a policy
+artifact, and serve one over websockets. The parsers only: the work lives in `seer_jax.export` and
+`seer_jax.serve.server` (JAX), imported when a command runs.
+"""
 
 from __future__ import annotations
 
@@ -38,3 +41,37 @@ def register(subparsers, name: str, help_text: str) -> None:
     p.add_argument("--max-message-mb", type=float,
                    help="largest observation message accepted (default: twice the two camera images + 1 MiB)")
     p.set_defaults(func=run)
+
+
+EXPORT = """\
+A self-contained policy artifact that runs with jax and numpy only (its layout: docs/serving.md).
+
+  seer-jax export --checkpoint CKPT [--step N] --out DIR [--bf16] [--batch-size N] [--instructions FILE]
+  seer-jax export --preset NAME --random-init [--seed S] --out DIR [...]"""
+
+
+def register_export(subparsers, name: str, help_text: str) -> None:
+    from seer_jax.cli import lazy
+
+    p = subparsers.add_parser(name, help=help_text, description=EXPORT)
+    p.add_argument("--checkpoint", help="a seer-jax checkpoint (root, run directory or step directory)")
+    p.add_argument("--step", type=int, help="checkpoint step (default: the latest)")
+    p.add_argument("--preset", help="a preset name, with --random-init")
+    p.add_argument("--random-init", action="store_true", help="untrained weights (for testing a robot setup)")
+    p.add_argument("--seed", type=int, default=0, help="seed of --random-init")
+    p.add_argument("--out", required=True, help="output directory (absent or empty)")
+    p.add_argument("--bf16", action="store_true", help="store and run the parameters in bfloat16")
+    p.add_argument("--batch-size", type=int, action="append", default=[],
+                   help="also export the step for this many worlds (repeatable); B=1 is always exported")
+    p.add_argument("--camera-size", type=int, nargs="+", metavar="PX",
+                   help="camera H W (both views) or H W H' W' (static, gripper); default the model's image size")
+    p.add_argument("--instructions", help="a text file, one instruction a line, to precompute CLIP features for")
+    mode = p.add_mutually_exclusive_group()
+    mode.add_argument("--temporal-ensembling", dest="temporal_ensembling", action="store_true", default=None,
+                      help="execute exponentially ensembled chunks (LIBERO / real robot)")
+    mode.add_argument("--first-action", dest="temporal_ensembling", action="store_false",
+                      help="execute the first action of each chunk (CALVIN)")
+    p.add_argument("--ensembling-temp", type=float, help="k of the weights exp(-k i) (default: the config's)")
+    p.add_argument("--dataset", help="the dataset whose action normaliser de-normalises (stats of a mixture)")
+    p.add_argument("--platforms", help="comma-separated lowering platforms, e.g. cpu,cuda (default: this backend)")
+    p.set_defaults(func=lazy("seer_jax.export:run"))

@@ -285,7 +285,7 @@ def train(cfg: Config, out_dir: str | Path, *, resume: bool = False, stop_at: in
             logger.message(f"resumed from {manager.directory}/{latest}")
             if saved.train.total_steps != t.total_steps:
                 logger.message(f"train.total_steps {saved.train.total_steps} -> {t.total_steps}: from step {latest} "
-                               f"the LR follows the warmup-cosine over {t.total_steps} steps (LR at step {latest}: "
+                               f"the LR follows the warmup-cosine over {t.total_steps} steps (step {latest + 1}'s LR "
                                f"{float(lr_schedule(saved.train)(latest)):.3g} -> {float(lr_schedule(t)(latest)):.3g})")
         elif t.init_from:
             fresh = lambda: fresh_params(cfg, shardings)
