@@ -75,7 +75,9 @@ def _build_sim(args) -> int:
         r = build_dataset(os.path.abspath(args.out), variants, args.episodes_per_task, args.play_episodes,
                           args.image_size, args.seed, num_envs=args.num_envs, play_steps=args.play_steps,
                           tasks=tasks, render_backend=args.render, overwrite=args.overwrite,
-                          expert=ExpertConfig(speed=args.expert_speed, noise=args.expert_noise))
+                          expert=ExpertConfig(speed=args.expert_speed, noise=args.expert_noise), mode=args.mode,
+                          chain_episodes=args.chain_episodes, chain_length=args.chain_length,
+                          label_tail=args.label_tail)
     except (ValueError, FileExistsError) as e:
         raise SystemExit(f"seer-jax data build-sim: {e}") from None
     print(json.dumps(r, indent=2))
@@ -88,7 +90,10 @@ Language-annotated expert demonstrations and play data of the MJX playtable, as 
 Two TFDS data sets are written under --out: playtable_demos (one episode per successful expert run of one
 task, ending at the step its detector fired) and playtable_play (--play-episodes language-free episodes of
 random valid task sequences, --play-steps long). Failed demonstrations are not written; their count is
-reported. Train on one with --data OUT/playtable_demos (docs/playtable.md)."""
+reported. --mode chained (or both) writes playtable_chained instead of (or beside) playtable_demos: long
+expert play of chained subtasks from random start poses, cut into windows labelled by the task detectors
+that fired (hindsight labels), one episode each. Train on one with --data OUT/playtable_demos
+(docs/playtable.md)."""
 
 
 def _add_build_sim(sub) -> None:
@@ -109,6 +114,12 @@ def _add_build_sim(sub) -> None:
     p.add_argument("--expert-speed", type=float, default=1.0, help="the experts' speed factor (1 = nominal)")
     p.add_argument("--seed", type=int, default=0, help="seed of the start states, noise and play sequences")
     p.add_argument("--overwrite", action="store_true", help="replace data sets already in --out")
+    p.add_argument("--mode", default="demos", help="demos (home-start demonstrations, the default), chained "
+                                                   "(hindsight-labelled chained play) or both")
+    p.add_argument("--chain-episodes", type=int, default=100, help="chains of chained play per variant")
+    p.add_argument("--chain-length", type=int, default=5, help="subtasks per chain (default 5)")
+    p.add_argument("--label-tail", type=int, default=0,
+                   help="steps a labelled window runs past its detector's firing (default 0)")
     p.set_defaults(func=_build_sim)
 
 

@@ -1,7 +1,9 @@
 """`seer-jax data build-sim`: language-annotated expert demonstrations and play data as RLDS.
 
-Two TFDS datasets are written under `--out`: `playtable_demos` (one episode per successful expert run of
-one task, from that task's start-state distribution, ending at the step the detector fired) and
+TFDS datasets written under `--out`: `playtable_demos` (mode demos or both: one episode per successful
+expert run of one task, from home and that task's start-state distribution, ending at the step the
+detector fired), `playtable_chained` (mode chained or both: long expert play of chained subtasks from
+random start poses, cut into hindsight-labelled windows, one episode each; `seer_jax.envs.chained`) and
 `playtable_play` (`--play-episodes` language-free episodes of random valid task sequences and random
 motion, `--play-steps` long). Tasks that need a block in hand (place, stack) first run an unrecorded lift.
 Failed demonstrations are not written; their count is reported. The step schema is what
@@ -23,6 +25,7 @@ import numpy as np
 from tqdm import tqdm
 
 from seer_jax.envs import symbolic
+from seer_jax.envs.chained import MAX_STEPS, initial_states, label_windows, run_chains
 from seer_jax.envs.env import SCENE_OBS_DIM, get_env
 from seer_jax.envs.experts import ExpertConfig, get_expert
 from seer_jax.envs.render import make_renderer
@@ -30,7 +33,7 @@ from seer_jax.envs.rollout import Recording, observe_symbolic, random_valid_task
 from seer_jax.envs.scene import VARIANTS
 from seer_jax.envs.tasks import TASKS, instruction, task_id
 
-MAX_STEPS = 360
+MODES = ("demos", "chained", "both")
 
 
 def features(image_size: int):
@@ -38,6 +41,19 @@ def features(image_size: int):
     from data_pipelines.synthetic import playtable_features
 
     return playtable_features(image_size, SCENE_OBS_DIM)
+
+
+def chained_features(image_size: int):
+    """`features` with the chained windows' episode metadata: the asked task, the chain and segment they
+    come from, their first step in that chain's play, and every task whose detector fired at their end."""
+    from data_pipelines.tf_setup import tfds
+
+    F = tfds.features
+    base = features(image_size)
+    meta = {k: base["episode_metadata"][k] for k in base["episode_metadata"].keys()}
+    meta.update(asked=F.Text(), chain=F.Scalar(dtype=np.int64), segment=F.Scalar(dtype=np.int64),
+                start_step=F.Scalar(dtype=np.int64), fired=F.Text())
+    return F.FeaturesDict({"steps": base["steps"], "episode_metadata": F.FeaturesDict(meta)})
 
 
 def _jpeg(img: np.ndarray) -> bytes:
@@ -48,12 +64,9 @@ def _jpeg(img: np.ndarray) -> bytes:
     return buf.getvalue()
 
 
-def _render_episodes(renderer, rec: Recording, worlds: list[int], n_render: int) -> dict[int, list]:
-    """JPEG frames (static, gripper) per recorded step of each world, rendered in batches of n_render."""
-    lengths = {i: rec.length(i) for i in worlds}
-    frames: dict[int, list] = {i: [] for i in worlds}
-    arrays = {i: rec.arrays(i) for i in worlds}
-    todo = [(i, t) for i in worlds for t in range(lengths[i])]
+def _render_steps(renderer, arrays: dict[int, dict], todo: list[tuple[int, int]], n_render: int) -> dict:
+    """JPEG frames (static, gripper) of the recorded steps `todo` [(world, step)], rendered n_render at a time."""
+    frames: dict[tuple[int, int], tuple[bytes, bytes]] = {}
     for b in range(0, len(todo), n_render):
         chunk = todo[b:b + n_render]
         pad = chunk + [chunk[-1]] * (n_render - len(chunk))
@@ -61,8 +74,15 @@ def _render_episodes(renderer, rec: Recording, worlds: list[int], n_render: int)
         mocap = np.stack([arrays[i]["mocap_pos"][t] for i, t in pad])
         static, grip = renderer.render_arrays(qpos, mocap)
         for j, (i, t) in enumerate(chunk):
-            frames[i].append((_jpeg(static[j]), _jpeg(grip[j])))
+            frames[(i, t)] = (_jpeg(static[j]), _jpeg(grip[j]))
     return frames
+
+
+def _render_episodes(renderer, rec: Recording, worlds: list[int], n_render: int) -> dict[int, list]:
+    """JPEG frames (static, gripper) per recorded step of each world, rendered in batches of n_render."""
+    arrays = {i: rec.arrays(i) for i in worlds}
+    frames = _render_steps(renderer, arrays, [(i, t) for i in worlds for t in range(rec.length(i))], n_render)
+    return {i: [frames[(i, t)] for t in range(rec.length(i))] for i in worlds}
 
 
 def _episode(arr: dict, frames: list, language: str, terminal: bool, meta: dict) -> dict:
@@ -150,6 +170,63 @@ class _Builder:
                 eid += 1
             bar.update(int(real.sum()))
 
+    def chained(self, episodes: int, chain_length: int, tasks: list[str], seed: int, first_chain: int,
+                first_id: int, tail: int, stats: Counter, bar):
+        """Yield the hindsight-labelled windows of `episodes` chains of expert play from random starts.
+
+        Each window (`chained.label_windows`) is one episode whose steps all carry one random paraphrase of
+        the task whose detector fired at its end; it starts in the state where the previous window of its
+        chain ended (or later, where nothing fired in between). Steps in which no detector fired are not
+        written. `is_terminal` marks a window that ends at its firing step (no tail).
+        """
+        env, n = self.env, self.n
+        rng = np.random.default_rng(seed)
+        key = jax.random.key(seed)
+        eid = first_id
+        for b0 in range(0, episodes, n):
+            real = np.arange(n) < min(n, episodes - b0)
+            codes = np.stack([symbolic.encode(s) for s in initial_states(rng, n, tasks)])
+            key, k = jax.random.split(key)
+            state = env.reset(jax.random.split(k, n), jnp.asarray(codes), random_start=True)
+            rec = Recording(n)
+            state, segments, key = run_chains(env, self.expert, state, chain_length, tasks, rng, key,
+                                              max_steps=MAX_STEPS, recording=rec, active=real)
+            windows = {i: label_windows(segments[i], rec.length(i), tail) for i in np.flatnonzero(real)}
+            _count_chains(stats, segments, windows)
+            arrays = {i: rec.arrays(i) for i in windows}
+            todo = sorted({(i, t) for i, ws in windows.items() for w in ws for t in range(w.start, w.stop)})
+            frames = _render_steps(self.renderer, arrays, todo, n) if todo else {}
+            for i, ws in windows.items():
+                chain = first_chain + b0 + int(i)
+                for w in ws:
+                    ep_seed = seed * 1_000_003 + eid
+                    lang = instruction(w.task, np.random.default_rng(ep_seed))
+                    arr = {k: v[w.start:w.stop] for k, v in arrays[i].items()}
+                    meta = {"task": w.task, "variant": self.variant, "episode_id": eid, "seed": ep_seed,
+                            "asked": w.asked, "chain": chain, "segment": w.segment, "start_step": w.start,
+                            "fired": ",".join(w.fired)}
+                    yield _episode(arr, [frames[(i, t)] for t in range(w.start, w.stop)], lang,
+                                   w.fired_step == w.stop - 1, meta)
+                    eid += 1
+            bar.update(int(real.sum()))
+
+
+def _count_chains(stats: Counter, segments, windows) -> None:
+    for i, ws in windows.items():
+        segs = segments[i]
+        stats["chains"] += 1
+        stats["segments"] += len(segs)
+        stats["segments_succeeded"] += sum(s.success for s in segs)
+        stats["segments_nothing_fired"] += sum(not s.fired for s in segs)
+        stats["segments_diverged"] += sum(s.diverged for s in segs)
+        stats[f"chain_length:{len(segs)}"] += 1
+        stats["windows"] += len(ws)
+        stats["windows_label_not_asked"] += sum(w.task != w.asked for w in ws)
+        stats["steps_labelled"] += sum(w.stop - w.start for w in ws)
+        stats["steps_played"] += segs[-1].stop if segs else 0
+        for w in ws:
+            stats[f"label:{w.task}"] += 1
+
 
 class _Capped:
     """A view of a Recording that stops adding to a world once it holds `limit` steps."""
@@ -166,8 +243,16 @@ def build_dataset(out_dir: str | os.PathLike, variants=("A", "B", "C"), episodes
                   play_episodes: int = 0, image_size: int = 128, seed: int = 0, *, num_envs: int = 32,
                   play_steps: int = 240, tasks: list[str] | None = None, render_backend: str = "auto",
                   expert: ExpertConfig = ExpertConfig(noise=0.05), overwrite: bool = False,
-                  progress: bool = True) -> dict:
-    """Write the demonstration (and play) datasets; returns builder directories and counts."""
+                  progress: bool = True, mode: str = "demos", chain_episodes: int = 100, chain_length: int = 5,
+                  label_tail: int = 0) -> dict:
+    """Write the data sets of `mode` ("demos", "chained" or "both") and `play_episodes` play episodes;
+    returns builder directories and counts (also written to `out_dir/build_sim.json`).
+
+    "demos": `episodes_per_task` home-start demonstrations per task and variant (`playtable_demos`).
+    "chained": `chain_episodes` chains of `chain_length` subtasks of `tasks` per variant from random starts,
+    written as hindsight-labelled windows (`playtable_chained`, see `_Builder.chained`); a window runs to its
+    detector's firing step plus `label_tail` steps.
+    """
     from data_pipelines.writer import write_rlds
 
     variants = list(variants)
@@ -177,20 +262,30 @@ def build_dataset(out_dir: str | os.PathLike, variants=("A", "B", "C"), episodes
     tasks = list(tasks or TASKS)
     for t in tasks:
         task_id(t)
-    if episodes_per_task < 0 or play_episodes < 0:
-        raise ValueError("episodes_per_task and play_episodes must be >= 0")
-    if episodes_per_task == 0 and play_episodes == 0:
+    if mode not in MODES:
+        raise ValueError(f"mode must be one of {', '.join(MODES)}; got {mode!r}")
+    if min(episodes_per_task, play_episodes, chain_episodes, label_tail) < 0:
+        raise ValueError("episodes_per_task, play_episodes, chain_episodes and label_tail must be >= 0")
+    if chain_length < 1:
+        raise ValueError(f"chain_length must be >= 1, got {chain_length}")
+    demos = episodes_per_task if mode in ("demos", "both") else 0
+    chains = chain_episodes if mode in ("chained", "both") else 0
+    if mode != "demos" and chains == 0:
+        raise ValueError(f"mode {mode!r} builds chained play: chain_episodes must be >= 1")
+    if demos == 0 and play_episodes == 0 and chains == 0:
         raise ValueError("nothing to build: episodes_per_task and play_episodes are both 0")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     feats = features(image_size)
     # No more worlds than a variant's largest batch needs: the rest would be stepped and rendered for nothing.
-    worlds = min(num_envs, max(len(tasks) * episodes_per_task, -(-play_episodes // len(variants))))
+    worlds = min(num_envs, max(len(tasks) * demos, -(-play_episodes // len(variants)), chains))
     builders = {v: _Builder(v, image_size, worlds, render_backend, expert) for v in variants}
     stats: Counter = Counter()
-    result: dict = {"variants": variants, "image_size": image_size, "seed": seed, "worlds": worlds}
-    if episodes_per_task:
-        per_variant = [t for t in tasks for _ in range(episodes_per_task)]
+    result: dict = {"variants": variants, "image_size": image_size, "seed": seed, "worlds": worlds, "mode": mode,
+                    "tasks": "all" if len(tasks) == len(TASKS) else tasks,
+                    "expert": {"speed": expert.speed, "noise": expert.noise}}
+    if demos:
+        per_variant = [t for t in tasks for _ in range(demos)]
         bar = tqdm(total=len(per_variant) * len(variants), desc="demos", unit="ep", disable=not progress)
 
         def demo_eps():
@@ -202,6 +297,26 @@ def build_dataset(out_dir: str | os.PathLike, variants=("A", "B", "C"), episodes
                                          description="MJX playtable expert demonstrations (seer-jax)")
         bar.close()
         result["demos"] = dict(stats)
+    if chains:
+        counts: Counter = Counter()
+        what = {"chain_episodes_per_variant": chains, "chain_length": chain_length, "label_tail": label_tail,
+                "start": "random pose and gripper (reset random_start)", "max_steps_per_subtask": MAX_STEPS}
+        bar = tqdm(total=chains * len(variants), desc="chained", unit="chain", disable=not progress)
+
+        def chained_eps():
+            written = 0
+            for j, v in enumerate(variants):
+                for ep in builders[v].chained(chains, chain_length, tasks, seed + 4099 * (j + 1), j * chains,
+                                              written, label_tail, counts, bar):
+                    written += 1
+                    yield ep
+
+        desc = ("MJX playtable chained expert play, one episode per hindsight-labelled window (seer-jax): "
+                + json.dumps({**what, "variants": variants, "tasks": result["tasks"]}))
+        result["chained_dir"] = write_rlds(out, "playtable_chained", chained_features(image_size), chained_eps(),
+                                           overwrite=overwrite, description=desc)
+        bar.close()
+        result["chained"] = {**what, **dict(sorted(counts.items()))}
     if play_episodes:
         bar = tqdm(total=play_episodes, desc="play", unit="ep", disable=not progress)
         share = [play_episodes // len(variants) + (j < play_episodes % len(variants)) for j in range(len(variants))]

@@ -1,17 +1,23 @@
 """`build_dataset` writes RLDS that TFDS reads back with the documented step schema, and the data
-pipelines' `sim` spec accepts it."""
+pipelines' `sim` spec accepts it: the home-start demonstrations and play (the default mode), and the
+chained play's hindsight-labelled windows, read through the training loader."""
+
+import json
 
 import numpy as np
+import pytest
 
 from seer_jax.envs.build_data import build_dataset
+from seer_jax.envs.tasks import PARAPHRASES
 
 
 def test_build_small_dataset(tmp_path):
     r = build_dataset(tmp_path, ["B"], episodes_per_task=1, play_episodes=2, image_size=32, seed=3, num_envs=4,
-                      play_steps=12, tasks=["turn_on_led", "open_drawer"], render_backend="mujoco",
+                      play_steps=12, tasks=["turn_on_led", "open_drawer"], render_backend="auto",
                       progress=False)
     assert r["demos"]["succeeded"] == 2
     assert r["worlds"] == 2  # 2 demonstrations (and 2 play episodes) per variant: no idle worlds of the 4
+    assert r["mode"] == "demos" and "chained_dir" not in r
     from data_pipelines.tf_setup import tfds
 
     demos = list(tfds.builder_from_directory(r["demos_dir"]).as_dataset(split="train"))
@@ -37,3 +43,54 @@ def test_build_small_dataset(tmp_path):
         assert len(steps) == 12 and steps[0]["language_instruction"].numpy() == b""
         assert not steps[-1]["is_terminal"]
         assert ep["episode_metadata"]["task"].numpy() == b""
+
+
+def test_bad_modes_are_refused(tmp_path):
+    with pytest.raises(ValueError, match="mode must be one of"):
+        build_dataset(tmp_path, ["A"], mode="chain")
+    with pytest.raises(ValueError, match="chain_episodes must be >= 1"):
+        build_dataset(tmp_path, ["A"], mode="chained", chain_episodes=0)
+    with pytest.raises(ValueError, match="chain_length"):
+        build_dataset(tmp_path, ["A"], mode="both", chain_length=0)
+
+
+@pytest.mark.slow
+def test_chained_windows_read_back_through_the_loader(tmp_path):
+    """LED chains (on, off, on, ...): every written window carries one paraphrase of the task whose detector
+    fired at its end, the windows of a chain follow each other, and the loader serves those instructions."""
+    tasks = ["turn_on_led", "turn_off_led"]
+    r = build_dataset(tmp_path, ["A"], image_size=32, seed=1, num_envs=2, tasks=tasks, render_backend="auto",
+                      progress=False, mode="chained", chain_episodes=2, chain_length=3)
+    c = r["chained"]
+    assert "demos_dir" not in r and c["chains"] == 2 and c["chain_length"] == 3
+    assert json.loads((tmp_path / "build_sim.json").read_text())["chained"] == c
+    from data_pipelines.tf_setup import tfds
+
+    eps = list(tfds.builder_from_directory(r["chained_dir"]).as_dataset(split="train"))
+    assert len(eps) == c["windows"] >= 4
+    by_chain: dict = {}
+    for ep in eps:
+        meta = {k: v.numpy() for k, v in ep["episode_metadata"].items()}
+        task = meta["task"].decode()
+        steps = list(ep["steps"])
+        texts = {s["language_instruction"].numpy().decode() for s in steps}
+        assert len(texts) == 1 and texts.pop() in PARAPHRASES[task]
+        assert task in meta["fired"].decode().split(",")
+        assert steps[0]["is_first"] and steps[-1]["is_last"] and steps[-1]["is_terminal"]
+        led = np.array([s["observation"]["scene_obs"].numpy()[5] for s in steps])
+        assert (led == (task == "turn_off_led")).all()  # the LED flips only with the last step's action
+        by_chain.setdefault(int(meta["chain"]), []).append((int(meta["start_step"]), len(steps), task))
+    for windows in by_chain.values():
+        windows.sort()
+        for (s0, n0, t0), (s1, _, t1) in zip(windows, windows[1:]):
+            assert s1 >= s0 + n0 and t1 != t0  # on and off alternate along the play
+    from data_pipelines.loader import make_iterator
+    from seer_jax.config import get_preset, override
+
+    cfg = override(get_preset("tiny"), [f"data.datasets={r['chained_dir']}", "model.image_size=32"])
+    it = make_iterator(cfg, batch_size=8, process_index=0, process_count=1, seed=0)
+    try:
+        seen = set(np.concatenate([next(it)["instruction"] for _ in range(3)]))
+    finally:
+        it.close()
+    assert seen and seen <= set(PARAPHRASES["turn_on_led"]) | set(PARAPHRASES["turn_off_led"])
