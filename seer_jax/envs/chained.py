@@ -239,6 +239,18 @@ def measure_starts(variant: str = "A", tasks: Sequence[str] = ARTICULATED, per_t
     return out
 
 
+def _dirty_files() -> list[str]:
+    """Tracked files that differ from the commit (others' work in progress in a shared checkout)."""
+    import subprocess
+
+    try:
+        out = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True,
+                             text=True, cwd=Path(__file__).resolve().parent, timeout=10).stdout
+    except (OSError, subprocess.SubprocessError):
+        return []
+    return sorted(line[3:] for line in out.splitlines())
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description="the playtable experts' success from home, random and chained starts")
     p.add_argument("--variant", default="A")
@@ -252,7 +264,7 @@ def main(argv=None) -> int:
     from seer_jax.bench import environment
 
     r = measure_starts(args.variant, args.tasks.split(","), args.per_task, args.chains, args.chain_length, args.seed)
-    r = {**environment(), "mujoco": __import__("mujoco").__version__, **r}
+    r = {**environment(), "mujoco": __import__("mujoco").__version__, "dirty_files": _dirty_files(), **r}
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)
     Path(args.json).write_text(json.dumps(r, indent=2))
     print(json.dumps({k: v for k, v in r.items() if k != "chained"} | {"chained": r["chained"]}, indent=1)[:4000])
