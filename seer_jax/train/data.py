@@ -104,3 +104,17 @@ class GlobalBatches:
 
     def restore(self, state: dict) -> None:
         self.source.restore(state)
+
+
+def global_batches(source, cfg: Config, mesh, tokenize: Callable[[np.ndarray], np.ndarray]):
+    """`GlobalBatches` over a per-host source, or the batches a source makes itself (a resident data set,
+    `seer_jax.train.resident`)."""
+    own = getattr(source, "global_batches", None)
+    return own(cfg, mesh, tokenize) if own is not None else GlobalBatches(source, cfg, mesh, tokenize)
+
+
+def fused_step(batches, train_step, state_shardings):
+    """(step, inputs) for `state, metrics = step(state, next(inputs))`: `train_step` over `batches`, or, where
+    the batches can make themselves inside jit (`ResidentBatches.fuse`), one jitted call doing both."""
+    fuse = getattr(batches, "fuse", None)
+    return fuse(train_step, state_shardings) if fuse is not None else (train_step, batches)

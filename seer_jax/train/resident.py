@@ -1,0 +1,633 @@
+"""Training from a resident copy of the data: windows and augmentation gathered inside jit, no TensorFlow.
+
+A data set small enough for memory (the playtable sets of `seer-jax data build-sim`, a LIBERO suite) is
+decoded once, through the loader's own reading, standardize and normalize code (`TfdsSource`,
+`Normalizer`, the stats beside the data), into contiguous arrays:
+
+  frames   uint8 (N, 2, S, S, 3)   every step's two views at model size (a missing wrist view is black)
+  state    float32 (N, 7 | 8)      as the loader's batches carry it (finger positions with gripper_width)
+  actions  float32 (N, 7)          normalised exactly as the loader normalises them
+  episode, step  int32 (N,)        the frame's episode and its index in it
+  ep_first, ep_len  int32 (E,)     where each episode's frames start, and how many it has
+  windows  int32 (W, 2)            (episode, start) of every window, the loader's `window_starts` rule
+  options, num_options  int32      per window, the ids of its distinct instructions (`window_instructions`)
+  instructions                     the strings behind those ids (id 0 is "", a window without one)
+
+and placed on the devices (replicated), or, when it does not fit them, kept in host memory.
+`ResidentBatches` makes the train step's batch (`GlobalBatches`' keys, dtypes and shapes) in one jitted
+function of (arrays, batch index): it samples the windows, gathers frames, state and action chunks with
+the loader's padding rule (frames past the end repeat the last one, masked; chunks past the end hold zero
+arm values and the last gripper target, masked), applies the random shift (edge padding, an S x S crop at
+offsets drawn from {1, ..., 2 pad}, per frame or per window: the same maths and range as
+`data_pipelines.augment`, whose range never shifts by -pad; a change of it belongs there and here at once)
+and picks each window's instruction with the loader's rule. `fuse` puts that function and the train step
+into one jitted call. The source itself iterates per-host batches in the loader's schema (numpy,
+instruction strings, `episode_step`), gathered by the same function on the CPU: what `GlobalBatches` takes,
+for validation and for a set in host memory. `save` / `load` keep a decoded set as one .npz, for machines
+without TensorFlow.
+
+Sampling. One data set: shuffled epochs, as the loader: each epoch visits every window of this host once,
+in an order that is a pseudo-random permutation of the windows (a swap-or-not shuffle keyed by seed, host
+and epoch, computed per element inside jit). The loader's order is only approximately random (a shuffle
+buffer of decoded episodes); this one is uniform over the whole set. Several data sets: each sample picks
+its data set with the loader's mixture probabilities, then a window of it uniformly (with replacement;
+the loader keeps epochs per data set). Augmentation and instruction choice are drawn from
+fold_in(key(seed), host, batch index). The sampler's state is the batch index, so resuming at a batch
+index gives the same batches; the loader's iterator state cannot be resumed here, nor this one there.
+
+Selection (`DataConfig.resident`): "off" uses the TFDS loader; "on" requires the resident set (a clear
+error when the config or the memory does not allow it); "auto" uses it when the config allows it and the
+decoded set fits `DEVICE_SHARE` of a device's memory (else `HOST_SHARE` of the host's available memory),
+and falls back to the loader, saying why, otherwise. Not resident: frozen-feature mode, resized crops and
+colour jitter (not applied inside jit).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+MODES = ("auto", "on", "off")
+STATE_FORMAT = "seer-jax/resident-state/1"
+DEVICE_SHARE = 0.4  # of one accelerator's memory: the rest is the training's
+HOST_SHARE = 0.5  # of the host's available memory (decoding holds up to twice the set for a moment)
+ESTIMATE_AFTER = 8  # episodes decoded before the set's size is extrapolated and checked
+SHUFFLE_ROUNDS = 32
+EMPTY = ""  # instruction id 0: a window without one
+
+
+class NotResident(Exception):
+    """Why a config's data is not trained resident (data.resident=auto falls back to the loader)."""
+
+
+# ---------------------------------------------------------------------------------------------- selection
+def config_blocker(cfg) -> str | None:
+    """Why this config cannot train from a resident set, or None."""
+    d = cfg.data
+    if d.resident not in MODES:
+        raise ValueError(f"data.resident={d.resident!r} is not one of {MODES}")
+    if tuple(d.datasets) == ("synthetic",):
+        return "--data synthetic is generated in memory already"
+    if d.features_dir:
+        return "frozen-feature mode (data.features_dir) reads stored MAE features, the resident set holds pixels"
+    if d.crop_scale or d.color_jitter:
+        return (f"data.crop_scale={d.crop_scale} / data.color_jitter={d.color_jitter} are not applied inside jit "
+                f"(set them to 0 / false)")
+    return None
+
+
+def host_available_bytes() -> int:
+    """MemAvailable of /proc/meminfo (physical memory where that is unreadable)."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+
+
+@dataclass(frozen=True)
+class Budget:
+    """How much a resident set may take (bytes), and so where it goes: the devices (the CPU backend's are
+    host memory), else host memory."""
+
+    device: int | None  # bytes one local device may hold (None: the devices are the host's memory)
+    host: int
+    num_devices: int  # local devices: each holds a copy
+
+    @staticmethod
+    def measure() -> "Budget":
+        devs = jax.local_devices()
+        stats = devs[0].memory_stats() or {}
+        limit = stats.get("bytes_limit") if devs[0].platform != "cpu" else None
+        return Budget(int(limit * DEVICE_SHARE) if limit else None, int(host_available_bytes() * HOST_SHARE),
+                      len(devs))
+
+    def placement(self, nbytes: int) -> str | None:
+        """"device", "host" or None (fits neither)."""
+        if self.device is None:
+            return "device" if nbytes * self.num_devices <= self.host else None
+        if nbytes <= self.device and jax.process_count() == 1:
+            return "device"
+        return "host" if nbytes <= self.host else None
+
+    def describe(self) -> str:
+        gb = lambda b: f"{b / 2**30:.2f} GB"  # noqa: E731
+        if self.device is None:
+            return (f"{gb(self.host)} for {self.num_devices} device copies ({HOST_SHARE:.0%} of the host's available "
+                    f"memory)")
+        return (f"{gb(self.device)} per device ({DEVICE_SHARE:.0%} of its memory) or {gb(self.host)} of host "
+                f"memory ({HOST_SHARE:.0%} of what is available)")
+
+
+# ---------------------------------------------------------------------------------------------- decoding
+def _options(language: np.ndarray, starts: np.ndarray, length: int, ids: dict) -> list[list[int]]:
+    """Per window start, the ids of the window's instructions (`window_instructions`, ids added to `ids`)."""
+    from data_pipelines.windows import window_instructions
+
+    flat = set(language.reshape(-1).tolist())
+    if flat <= {EMPTY}:
+        return [[] for _ in starts]
+    if len(flat) == 1:  # every step holds the same instruction: every window has just it
+        (text,) = flat
+        return [[ids.setdefault(text, len(ids))]] * len(starts)
+    return [[ids.setdefault(t, len(ids)) for t in window_instructions(language, int(s), length)] for s in starts]
+
+
+class ResidentSource:
+    """This host's episodes of one or more data sets, decoded once into contiguous host arrays.
+
+    `sources` are readers with the TFDS source's interface (`read(positions)`, `positions`, `spec`, `name`,
+    `builder_dir`, `split`); `stats` one stats dict (or None) per source, as the loader takes them.
+    Raises `NotResident` when the set outgrows `budget` while decoding.
+    """
+
+    def __init__(self, sources: list, weights: list[float], config, batch_size: int, seed: int,
+                 stats: list[dict | None], augment: bool = True, process_index: int = 0, process_count: int = 1,
+                 budget: Budget | None = None):
+        from data_pipelines.loader import check_window
+        from data_pipelines.mixtures import mixture_probabilities
+        from data_pipelines.normalize import Normalizer
+
+        d, m = config.data, config.model
+        self.config, self.sources, self.weights, self.stats = config, sources, list(weights), stats
+        self.batch_size, self.seed, self.augment = batch_size, seed, augment
+        self.process_index, self.process_count = process_index, process_count
+        self.window = check_window(config)
+        self.size, self.gripper_width, self.language = m.image_size, m.gripper_width, d.language
+        self.budget = budget or Budget.measure()
+        self.normalizers = [Normalizer(d.normalization, src.spec.fixed_scale, s.get("action") if s else None)
+                            for src, s in zip(sources, stats)]
+        sizes = [s["num_transitions"] if s else len(src) for s, src in zip(stats, sources)]
+        self.probs = np.asarray(mixture_probabilities(weights, sizes) if len(sources) > 1 else [1.0])
+        # the loader's metadata entries and iterator fingerprint of these data sets
+        self.datasets = [{"name": src.name, "builder_dir": src.builder_dir, "split": src.split, "weight": float(w),
+                          "probability": float(p), "spec": src.spec.metadata(), "normalization": n.metadata(),
+                          "stats": s}
+                         for src, w, p, n, s in zip(sources, weights, self.probs, self.normalizers, stats)]
+        self.dataset_keys = [f"{s.name}:{s.builder_dir}:{s.split}" for s in sources]
+        self.batch_index = 0
+        self._host_arrays = self._host_fn = None
+        self._decode()
+
+    def _decode(self) -> None:
+        from data_pipelines.errors import DataError
+        from data_pipelines.windows import window_starts
+
+        S, L = self.size, self.window.length
+        frame_bytes = 2 * S * S * 3 + 4 * (8 + 7 + 2)
+        ids = {EMPTY: 0} if self.language == "instruction" else {self.language: 0}
+        frames, states, actions, ep_len, ep_pos, ep_ds, windows, options = [], [], [], [], [], [], [], []
+        self.counts = []
+        total_items, read = sum(len(s) for s in self.sources), 0
+        for ds, src in enumerate(self.sources):
+            counts = {"dataset": src.name, "episodes": 0, "windows": 0, "filtered": {}, "skipped_bad": 0}
+            for item in src.read(src.positions):
+                read += 1
+                traj = item.trajectory
+                if traj is None:
+                    if item.bad:
+                        counts["skipped_bad"] += 1
+                    else:
+                        counts["filtered"][item.reason] = counts["filtered"].get(item.reason, 0) + 1
+                    continue
+                T = len(traj)
+                views = np.zeros((T, 2, S, S, 3), np.uint8)
+                for v, images in enumerate((traj.primary, traj.wrist)):
+                    if images is None:  # no wrist camera: black, as the loader feeds it
+                        continue
+                    if images.shape[1:] != (S, S, 3):
+                        raise traj.error(("primary", "wrist")[v], f"frames are {images.shape[1:]}, the model "
+                                                                  f"takes ({S}, {S}, 3)")
+                    views[:, v] = images
+                state = traj.state
+                if self.gripper_width:
+                    if traj.fingers is None:
+                        raise traj.error("fingers", "model.gripper_width needs two finger positions; this "
+                                                    "dataset's standardize function gives none")
+                    state = np.concatenate([state[:, :6], traj.fingers], axis=-1)
+                starts = window_starts(T, self.window)
+                frames.append(views)
+                states.append(np.asarray(state, np.float32))
+                actions.append(self.normalizers[ds](traj.action))
+                windows.append(np.stack([np.full(len(starts), len(ep_len)), starts], axis=1))
+                options += (_options(traj.language, starts, L, ids) if self.language == "instruction"
+                            else [[0]] * len(starts))
+                ep_len.append(T)
+                ep_pos.append(int(item.pos))
+                ep_ds.append(ds)
+                counts["episodes"] += 1
+                counts["windows"] += len(starts)
+                if len(ep_len) == ESTIMATE_AFTER:  # extrapolated from the items read so far
+                    self._place(sum(ep_len) * frame_bytes * total_items // read, estimate=True)
+            self.counts.append(counts)
+            if counts["episodes"] == 0:
+                raise DataError(src.name, None, None, f"no usable episode ({counts['filtered']} filtered, "
+                                                      f"{counts['skipped_bad']} bad)")
+        ends = np.cumsum([c["windows"] for c in self.counts]).tolist()
+        self.window_ranges = list(zip([0, *ends[:-1]], ends))
+        lens = np.asarray(ep_len, np.int32)
+        width = max(1, max(len(o) for o in options))
+        opt = np.zeros((len(options), width), np.int32)
+        num = np.zeros(len(options), np.int32)
+        for i, o in enumerate(options):
+            opt[i, :len(o)], num[i] = o, len(o)
+        self.arrays = {
+            "frames": np.concatenate(frames), "state": np.concatenate(states), "actions": np.concatenate(actions),
+            "episode": np.repeat(np.arange(len(lens), dtype=np.int32), lens),
+            "step": np.concatenate([np.arange(t, dtype=np.int32) for t in lens]),
+            "ep_first": np.concatenate([[0], np.cumsum(lens)[:-1]]).astype(np.int32), "ep_len": lens,
+            "windows": np.concatenate(windows).astype(np.int32), "options": opt, "num_options": num,
+        }
+        self.episode_positions, self.episode_dataset = np.asarray(ep_pos), np.asarray(ep_ds)
+        self.instructions = [t for t, _ in sorted(ids.items(), key=lambda kv: kv[1])]
+        self.nbytes = sum(a.nbytes for a in self.arrays.values())
+        self.num_frames, self.num_windows = len(self.arrays["frames"]), len(self.arrays["windows"])
+        self.placement = self._place(self.nbytes)
+
+    def _place(self, nbytes: int, estimate: bool = False) -> str:
+        """Where a set of `nbytes` goes ("device" or "host"); `NotResident` when it fits neither."""
+        where = self.budget.placement(nbytes)
+        if where is None:
+            raise NotResident(f"the decoded set ({nbytes / 2**30:.2f} GB{', extrapolated' if estimate else ''}) "
+                              f"exceeds the resident budget of {self.budget.describe()}")
+        return where
+
+    # ------------------------------------------------------------------------------------------ metadata
+    @property
+    def metadata(self) -> dict:
+        """The loader's metadata for the same data (save it with checkpoints), plus what was resident."""
+        return {
+            "datasets": self.datasets,
+            "window": {"length": self.window.length, "supervised": self.window.supervised,
+                       "chunk": self.window.chunk, "pad_mask": self.window.pad_mask},
+            "image_size": self.size, "gripper_width": self.gripper_width, "language": self.language,
+            "batch_size_per_process": self.batch_size, "process_count": self.process_count,
+            "resident": {"placement": self.placement, "bytes": int(self.nbytes), "frames": self.num_frames,
+                         "windows": self.num_windows, "counts": self.counts},
+        }
+
+    def fingerprint(self) -> dict:
+        return {"datasets": self.dataset_keys, "batch_size": self.batch_size, "seed": self.seed,
+                "window": self.window.length, "process_index": self.process_index,
+                "process_count": self.process_count}
+
+    # ------------------------------------------------------------------------------------------ on disk
+    SAVED = ("datasets", "dataset_keys", "probs", "counts", "window_ranges", "instructions", "size",
+             "gripper_width", "language", "process_index", "process_count")
+
+    def save(self, path: str) -> str:
+        """The decoded set as one .npz (for machines without TensorFlow: `load` reads it back)."""
+        meta = {k: getattr(self, k) for k in self.SAVED}
+        meta.update(probs=[float(p) for p in self.probs], window=vars(self.window).copy(),
+                    normalization=self.config.data.normalization)
+        np.savez_compressed(path, **self.arrays, episode_positions=self.episode_positions, episode_dataset=self.episode_dataset,
+                 meta=np.asarray(json.dumps(meta)))
+        return path
+
+    @classmethod
+    def load(cls, path: str, config, batch_size: int, seed: int, augment: bool = True,
+             budget: Budget | None = None) -> "ResidentSource":
+        """A set written by `save`, for `config` (its window, image size, normalisation and language must be
+        the saved ones)."""
+        from data_pipelines.windows import WindowSpec
+
+        with np.load(path) as z:
+            files = {k: z[k] for k in z.files}
+        meta = json.loads(str(files.pop("meta")))
+        self = cls.__new__(cls)
+        m, d = config.model, config.data
+        window = WindowSpec(length=d.window, supervised=m.supervised_steps, chunk=m.action_pred_steps,
+                            pad_mask=d.pad_mask)
+        want = {"window": vars(window), "size": m.image_size, "gripper_width": m.gripper_width,
+                "language": d.language, "normalization": d.normalization}
+        diff = {k: (meta[k], v) for k, v in want.items() if meta[k] != v}
+        if diff:
+            raise ValueError(f"{path} was decoded for another config: " + ", ".join(
+                f"{k} {a!r} there, {b!r} here" for k, (a, b) in diff.items()))
+        for k in cls.SAVED:
+            setattr(self, k, meta[k])
+        self.probs = np.asarray(meta["probs"])
+        self.window_ranges = [tuple(r) for r in self.window_ranges]
+        self.config, self.window, self.batch_size, self.seed, self.augment = config, window, batch_size, seed, augment
+        self.episode_positions, self.episode_dataset = files.pop("episode_positions"), files.pop("episode_dataset")
+        self.arrays = files
+        self.nbytes = sum(a.nbytes for a in files.values())
+        self.num_frames, self.num_windows = len(files["frames"]), len(files["windows"])
+        self.budget = budget or Budget.measure()
+        self.placement = self._place(self.nbytes)
+        self.batch_index, self._host_arrays, self._host_fn = 0, None, None
+        return self
+
+    def window_id(self, dataset: int, position: int, start: int) -> int:
+        """The row of `windows` of episode `position` (its split position) of data set `dataset` at `start`."""
+        (e,) = np.flatnonzero((self.episode_positions == position) & (self.episode_dataset == dataset))
+        (w,) = np.flatnonzero((self.arrays["windows"][:, 0] == e) & (self.arrays["windows"][:, 1] == start))
+        return int(w)
+
+    def spec(self, cfg) -> BatchSpec:
+        return _batch_spec(self, cfg)
+
+    # ------------------------------------------------------------------------------------------ sampling
+    def advance(self) -> np.ndarray:
+        """The next batch's [index, epoch, offset in the epoch of its first window] (int32), consumed."""
+        i = self.batch_index
+        self.batch_index += 1
+        n = self.num_windows
+        return np.asarray([i, i * self.batch_size // n, i * self.batch_size % n], np.int32)
+
+    def state(self) -> dict:
+        return {"format": STATE_FORMAT, "fingerprint": self.fingerprint(), "batch_index": self.batch_index}
+
+    def restore(self, state: dict) -> None:
+        if state.get("format") != STATE_FORMAT:
+            raise ValueError(f"the saved data position (format {state.get('format')!r}) is not a resident set's: "
+                             f"it was saved by the TFDS loader; resume with data.resident=off")
+        mine = self.fingerprint()
+        if state["fingerprint"] != mine:
+            raise ValueError(f"resident data state was saved for {state['fingerprint']}, this set is {mine}")
+        self.batch_index = int(state["batch_index"])
+
+    def __iter__(self):
+        return self
+
+    def __next__(self) -> dict:
+        """The next per-host batch in the loader's schema (numpy, instruction strings), gathered on the CPU:
+        what `GlobalBatches` takes (validation, host placement)."""
+        if self._host_fn is None:
+            try:
+                where = jax.devices("cpu")[0]
+            except RuntimeError:
+                where = jax.local_devices()[0]
+            self._host_arrays = jax.device_put({k: self.arrays[k] for k in DEVICE_KEYS}, where)
+            spec = self.spec(self.config)
+            self._host_fn = jax.jit(lambda a, i: gather(a, *draw(spec, i), spec))
+        batch = jax.device_get(self._host_fn(self._host_arrays, self.advance()))
+        batch["instruction"] = np.asarray(self.instructions, dtype=str)[batch.pop("instruction_id")]
+        return batch
+
+    def global_batches(self, cfg, mesh, tokenize):
+        """The train loop's batches: gathered on the devices (`ResidentBatches`), or for a set in host memory
+        on the CPU and sent like the loader's (`GlobalBatches`)."""
+        if self.placement == "device":
+            return ResidentBatches(self, cfg, mesh, tokenize)
+        from seer_jax.train.data import GlobalBatches
+
+        return GlobalBatches(self, cfg, mesh, tokenize)
+
+    def close(self) -> None:
+        self.arrays, self._host_arrays, self._host_fn = {}, None, None
+
+
+def open_resident(cfg, split: str, batch_size: int, process_index: int, process_count: int, seed: int,
+                  stats: list | None = None, augment: bool = True, stats_split: str = "train",
+                  budget: Budget | None = None) -> ResidentSource:
+    """The resident set of `cfg`'s data sets (this host's share of `split`); `NotResident` says why not."""
+    from data_pipelines.loader import dataset_entries, load_stats, needs_stats
+    from data_pipelines.source_tfds import TfdsSource
+
+    blocker = config_blocker(cfg)
+    if blocker:
+        raise NotResident(blocker)
+    d = cfg.data
+    entries = dataset_entries(cfg)
+    sources = [TfdsSource(name, d.data_dir, split, cfg.model.image_size, num_parallel_reads=d.num_parallel_reads,
+                          skip_bad=d.skip_bad, process_index=process_index, process_count=process_count)
+               for name, _ in entries]
+    if stats is not None and len(stats) != len(sources):
+        raise ValueError(f"{len(stats)} stats dicts for {len(sources)} datasets")
+    required = needs_stats(cfg, len(sources))
+    stats = [given if given is not None else load_stats(s, stats_split, required)
+             for s, given in zip(sources, stats or [None] * len(sources))]
+    return ResidentSource(sources, [w for _, w in entries], cfg, batch_size, seed, stats, augment,
+                          process_index, process_count, budget)
+
+
+def resident_source(cfg, split: str, batch_size: int, process_index: int, process_count: int, seed: int,
+                    stats: list | None = None, **kwargs) -> ResidentSource | None:
+    """The resident set `data.resident` selects for `split`, or None for the TFDS loader (said why, for
+    "auto"); "on" raises a ValueError when the set cannot be resident."""
+    mode = cfg.data.resident
+    if mode not in MODES:
+        raise ValueError(f"data.resident={mode!r} is not one of {MODES}")
+    if mode == "off":
+        return None
+    try:
+        src = open_resident(cfg, split, batch_size, process_index, process_count, seed, stats, **kwargs)
+    except NotResident as e:
+        if mode == "on":
+            raise ValueError(f"data.resident=on, but {e}; set data.resident=auto or off (the TFDS loader)") from None
+        if process_index == 0:
+            print(f"data.resident=auto: {split!r} is read by the TFDS loader: {e}", flush=True)
+        return None
+    if process_index == 0:
+        print(f"data.resident: {split!r} held in {src.placement} memory: {src.num_frames} frames, "
+              f"{src.num_windows} windows, {src.nbytes / 2**20:.1f} MiB", flush=True)
+    return src
+
+
+# ---------------------------------------------------------------------------------------------- in jit
+def _mix32(x):
+    """A 32-bit integer hash (xorshift-multiply finaliser) of uint32 arrays."""
+    x = x ^ (x >> 16)
+    x = x * jnp.uint32(0x7FEB352D)
+    x = x ^ (x >> 15)
+    x = x * jnp.uint32(0x846CA68B)
+    return x ^ (x >> 16)
+
+
+def shuffle_index(x, epoch, words: tuple[int, int], n: int, rounds: int = SHUFFLE_ROUNDS):
+    """The position in epoch `epoch`'s permutation of [0, n) of element `x` (uint32 arrays), a swap-or-not
+    shuffle: every round pairs x with (K - x) mod n and swaps the pair when a hash of (round key, the pair's
+    larger member) says so, so each round, and their composition, is a bijection of [0, n)."""
+    if not 0 < n < 2**31:
+        raise ValueError(f"the shuffle takes 1 <= n < 2**31 windows, got {n}")
+    x, epoch = x.astype(jnp.uint32), epoch.astype(jnp.uint32)
+    nn = jnp.uint32(n)
+    w0, w1 = jnp.uint32(words[0]), jnp.uint32(words[1])
+    for r in range(rounds):
+        salt = _mix32(w0 ^ _mix32(epoch * jnp.uint32(rounds) + jnp.uint32(r)))
+        k = _mix32(salt ^ w1) % nn
+        partner = (k + nn - x) % nn
+        flip = (_mix32(salt ^ jnp.maximum(x, partner)) & jnp.uint32(1)) == 1
+        x = jnp.where(flip, partner, x)
+    return x
+
+
+@dataclass(frozen=True)
+class BatchSpec:
+    """The static shape of a resident batch function."""
+
+    batch: int  # this host's samples per step
+    accum: int
+    length: int  # L frames
+    supervised: int  # K'
+    chunk: int  # A
+    size: int  # S
+    pads: tuple[int, int]
+    per_frame: bool
+    augment: bool
+    seed: int
+    process_index: int
+    window_ranges: tuple[tuple[int, int], ...]
+    probs: tuple[float, ...]
+    words: tuple[int, int]
+
+
+def draw(spec: BatchSpec, batch_index):
+    """(windows (B,) int32, offsets (B, L, 2, 2) int32, lang_u (B,) float32) of batch `batch_index`:
+    data[0] = batch index, data[1:] = (epoch, offset in it) of its first sample."""
+    B, L = spec.batch, spec.length
+    key = jax.random.fold_in(jax.random.fold_in(jax.random.key(spec.seed), spec.process_index), batch_index[0])
+    k_win, k_ds, k_lang, *k_views = jax.random.split(key, 5)
+    if len(spec.window_ranges) == 1:
+        n = spec.window_ranges[0][1]
+        o = batch_index[2] + jnp.arange(B, dtype=jnp.int32)
+        win = shuffle_index(o % n, batch_index[1] + o // n, spec.words, n).astype(jnp.int32)
+    else:
+        lo = jnp.asarray([a for a, _ in spec.window_ranges], jnp.int32)
+        size = jnp.asarray([b - a for a, b in spec.window_ranges], jnp.int32)
+        ds = jax.random.choice(k_ds, len(spec.probs), (B,), p=jnp.asarray(spec.probs, jnp.float32))
+        win = lo[ds] + jax.random.randint(k_win, (B,), 0, size[ds])
+    per = L if spec.per_frame else 1
+    views = []
+    for v, pad in enumerate(spec.pads):
+        if spec.augment and pad > 0:  # the loader's range, {1, ..., 2 pad}
+            views.append(jax.random.randint(k_views[v], (B, per, 2), 1, 2 * pad + 1, jnp.int32))
+        else:
+            views.append(jnp.full((B, per, 2), pad, jnp.int32))
+    offsets = jnp.broadcast_to(jnp.stack(views, axis=2), (B, L, 2, 2))
+    return win, offsets, jax.random.uniform(k_lang, (B,))
+
+
+def shift_crop(frames, offsets, pads: tuple[int, int]):
+    """(B, L, 2, S, S, 3) frames, each view edge-padded by its pad and cropped to S x S at `offsets` (B, L, 2,
+    2): top-left corner in the padded frame (`augment.shift_crops` on `augment.pad_edge` frames)."""
+    S = frames.shape[-2]
+    out = []
+    for v, pad in enumerate(pads):
+        x = frames[:, :, v]
+        if pad == 0:
+            out.append(x)
+            continue
+        padded = jnp.pad(x, ((0, 0), (0, 0), (pad, pad), (pad, pad), (0, 0)), mode="edge")
+        crop = lambda img, o: jax.lax.dynamic_slice(img, (o[0], o[1], 0), (S, S, 3))  # noqa: E731
+        out.append(jax.vmap(jax.vmap(crop))(padded, offsets[:, :, v]))
+    return jnp.stack(out, axis=2)
+
+
+def gather(arrays: dict, win, offsets, lang_u, spec: BatchSpec) -> dict:
+    """The per-host batch (B, ...) of windows `win` with the loader's window, padding and language rules;
+    `instruction_id` indexes the set's instructions, `episode_step` is the window's start."""
+    L, kp, A = spec.length, spec.supervised, spec.chunk
+    ep, start = arrays["windows"][win, 0], arrays["windows"][win, 1]
+    first, T = arrays["ep_first"][ep], arrays["ep_len"][ep]
+    raw = start[:, None] + jnp.arange(L)
+    fid = first[:, None] + jnp.minimum(raw, T[:, None] - 1)
+    raw_a = start[:, None, None] + jnp.arange(kp)[:, None] + jnp.arange(A)[None, :]
+    action_mask = raw_a < T[:, None, None]
+    acts = arrays["actions"][first[:, None, None] + jnp.minimum(raw_a, T[:, None, None] - 1)]
+    acts = jnp.concatenate([jnp.where(action_mask[..., None], acts[..., :6], 0.0), acts[..., 6:]], axis=-1)
+    frames = arrays["frames"][fid]
+    if spec.augment and any(spec.pads):
+        frames = shift_crop(frames, offsets, spec.pads)
+    n = arrays["num_options"][win]
+    pick = jnp.clip(jnp.floor(lang_u * n).astype(jnp.int32), 0, jnp.maximum(n - 1, 0))
+    inst = jnp.where(n > 0, jnp.take_along_axis(arrays["options"][win], pick[:, None], axis=1)[:, 0], 0)
+    return {"frames": frames, "frame_mask": raw < T[:, None], "state": arrays["state"][fid], "actions": acts,
+            "action_mask": action_mask, "instruction_id": inst, "episode_step": start}
+
+
+def step_batch(arrays: dict, batch_index, spec: BatchSpec, windows=None) -> dict:
+    """The train step's (accum, micro, ...) batch of `batch_index` ([index, epoch, offset] int32): the keys of
+    `GlobalBatches`, instruction tokens from `arrays["tokens"]`. `windows` = (rows, offsets, lang_u) replaces
+    the draw."""
+    win, offsets, lang_u = draw(spec, batch_index) if windows is None else windows
+    b = gather(arrays, win, offsets, lang_u, spec)
+    b["text_tokens"] = arrays["tokens"][b.pop("instruction_id")]
+    del b["episode_step"]
+    return {k: v.reshape(spec.accum, v.shape[0] // spec.accum, *v.shape[1:]) for k, v in b.items()}
+
+
+def _batch_spec(source, cfg) -> BatchSpec:
+    d = cfg.data
+    words = tuple(int(w) for w in np.random.default_rng([source.seed, source.process_index, 7]).integers(
+        0, 2**32, 2, dtype=np.uint64))
+    return BatchSpec(source.batch_size, cfg.train.grad_accum, source.window.length, source.window.supervised,
+                     source.window.chunk, source.size, (d.rgb_pad, d.gripper_pad), d.shift_mode == "per_frame",
+                     source.augment, source.seed, source.process_index, tuple(source.window_ranges),
+                     tuple(float(p) for p in source.probs), words)
+
+
+# ---------------------------------------------------------------------------------------------- batches
+DEVICE_KEYS = ("frames", "state", "actions", "ep_first", "ep_len", "windows", "options", "num_options")
+
+
+class ResidentBatches:
+    """Global train-step batches of a `ResidentSource` on the devices (the `GlobalBatches` interface: next,
+    state, restore, source), each made by one jitted call; `fuse` makes it part of the train step's call.
+    The sampler's position is the source's."""
+
+    def __init__(self, source: "ResidentSource", cfg, mesh, tokenize):
+        from seer_jax import parallel
+        from seer_jax.train.step import batch_shardings
+
+        self.source, self.cfg, self.mesh = source, cfg, mesh
+        self.spec = source.spec(cfg)
+        tokens = np.asarray(tokenize(np.asarray(source.instructions)), np.int32)
+        host = {**{k: source.arrays[k] for k in DEVICE_KEYS}, "tokens": tokens}
+        self.arrays = jax.device_put(host, parallel.replicated(mesh))
+        self._shardings = batch_shardings(mesh)
+        self._make = jax.jit(lambda arrays, i: step_batch(arrays, i, self.spec), out_shardings=self._shardings)
+
+    def __iter__(self):
+        return self
+
+    def __next__(self) -> dict:
+        return self._make(self.arrays, self.source.advance())
+
+    def windows_batch(self, rows, offsets=None, lang_u=None) -> dict:
+        """The step batch of the given window rows (B of them), (B, L, 2, 2) shift offsets (default: the
+        centre, no shift) and (B,) instruction draws in [0, 1) (default 0): tests and inspection."""
+        s = self.spec
+        rows = np.asarray(rows, np.int32)
+        if offsets is None:
+            offsets = np.broadcast_to(np.asarray(s.pads, np.int32)[None, None, :, None], (len(rows), s.length, 2, 2))
+        lang_u = np.zeros(len(rows), np.float32) if lang_u is None else np.asarray(lang_u, np.float32)
+        fn = jax.jit(lambda a, w: step_batch(a, None, s, w), out_shardings=self._shardings)
+        return fn(self.arrays, (rows, np.asarray(offsets, np.int32), lang_u))
+
+    def fuse(self, train_step, state_shardings):
+        """(step(state, inputs) -> (state, metrics), inputs iterator): one jitted call gathers the batch and
+        runs `train_step` (a jitted step(state, batch)) on it."""
+        from seer_jax import parallel
+
+        fused = jax.jit(lambda state, arrays, i: train_step(state, step_batch(arrays, i, self.spec)),
+                        out_shardings=(state_shardings, parallel.replicated(self.mesh)), donate_argnums=(0,))
+        return (lambda state, i: fused(state, self.arrays, i)), _Positions(self.source)
+
+    def state(self) -> dict:
+        return self.source.state()
+
+    def restore(self, state: dict) -> None:
+        self.source.restore(state)
+
+
+class _Positions:
+    """The batch inputs ([index, epoch, offset]) of a fused step, advancing the source's position."""
+
+    def __init__(self, source):
+        self.source = source
+
+    def __iter__(self):
+        return self
+
+    def __next__(self) -> np.ndarray:
+        return self.source.advance()
