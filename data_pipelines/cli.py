@@ -9,12 +9,27 @@ import json
 import os
 
 
+def _entry(entry: str, data_dir: str | None, command: str) -> str:
+    """A data set entry as its absolute builder directory, checked before TensorFlow loads (one line if absent)."""
+    from data_pipelines.paths import absolute_entry
+
+    try:
+        return absolute_entry(entry, data_dir)
+    except FileNotFoundError as e:
+        raise SystemExit(f"seer-jax data {command}: {e}") from None
+
+
 def _stats(args) -> int:
+    entry = _entry(args.dataset, args.data_dir, "stats")
     from data_pipelines import stats
+    from data_pipelines.errors import DataError
     from data_pipelines.source_tfds import TfdsSource
 
-    src = TfdsSource(args.dataset, args.data_dir, args.split, images=False, skip_bad=args.skip_bad)
-    result = stats.compute(src, max_samples=args.max_samples)
+    try:
+        src = TfdsSource(entry, args.data_dir, args.split, images=False, skip_bad=args.skip_bad)
+        result = stats.compute(src, max_samples=args.max_samples)
+    except (DataError, KeyError) as e:  # bad data, or an unknown standardize function
+        raise SystemExit(f"seer-jax data stats: {e.args[0] if isinstance(e, KeyError) else e}") from None
     path = stats.save(result, args.out or stats.default_path(src.builder_dir, src.spec.name, src.split))
     print(f"{result['num_episodes']} episodes, {result['num_transitions']} transitions; filtered "
           f"{result['filtered']}, skipped {result['skipped_bad']} bad; wrote {path}")
@@ -38,10 +53,15 @@ def _convert_calvin(args) -> int:
 
 
 def _inspect(args) -> int:
+    entry = _entry(args.path, args.data_dir, "inspect")
+    from data_pipelines.errors import DataError
     from data_pipelines.inspect_data import run
 
-    run(args.path, args.data_dir, args.split, args.image_size, args.window, args.seq_len,
-        None if args.episodes == 0 else args.episodes, args.windows, args.sheet, args.json)
+    try:
+        run(entry, args.data_dir, args.split, args.image_size, args.window, args.seq_len,
+            None if args.episodes == 0 else args.episodes, args.windows, args.sheet, args.json)
+    except (DataError, KeyError) as e:  # bad data, or an unknown standardize function
+        raise SystemExit(f"seer-jax data inspect: {e.args[0] if isinstance(e, KeyError) else e}") from None
     return 0
 
 

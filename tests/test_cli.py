@@ -176,22 +176,31 @@ print([m for m in {heavy!r} if m in sys.modules])
 """
 
 
+TRAIN = ["train", "--preset", "tiny", "--out", "r"]
+
+
 @pytest.mark.parametrize("argv, message", [
-    (["--data", "nowhere"], "seer-jax train: dataset 'nowhere' not found"),
-    (["--data", "synthetic", "train.warmup_steps=50", "train.total_steps=10"],
+    (TRAIN + ["--data", "nowhere"], "seer-jax train: dataset 'nowhere' not found"),
+    (TRAIN + ["--data", "synthetic", "train.warmup_steps=50", "train.total_steps=10"],
      "seer-jax train: the config cannot train: train.warmup_steps=50 must lie in [0, train.total_steps=10]"),
-    (["--data", "synthetic", "--stop-at", "300"], "seer-jax train: the config cannot train: --stop-at 300 is past "
-                                                  "train.total_steps=200"),
-    (["--data", "synthetic", "--preset", "no_such"], "seer-jax train: unknown preset"),
+    (TRAIN + ["--data", "synthetic", "--stop-at", "300"],
+     "seer-jax train: the config cannot train: --stop-at 300 is past train.total_steps=200"),
+    (TRAIN + ["--data", "synthetic", "--preset", "no_such"], "seer-jax train: unknown preset"),
+    (["data", "stats", "nowhere"], "seer-jax data stats: dataset 'nowhere' not found"),
+    (["data", "inspect", "nowhere"], "seer-jax data inspect: dataset 'nowhere' not found"),
+    (["data", "precompute-features", "--preset", "tiny", "--data", "nowhere", "--out", "f"],
+     "seer-jax data precompute-features: dataset 'nowhere' not found"),
+    (["info", "--checkpoint", "nowhere"], "seer-jax info: checkpoint directory"),
+    (["export", "--checkpoint", "nowhere", "--out", "e"], "seer-jax export: checkpoint directory"),
+    (["serve", "--export", "nowhere"], "seer-jax serve: export directory"),
 ])
 def test_bad_input_stops_in_one_line_before_jax_loads(tmp_path, argv, message):
     code = CHECK_NO_JAX.format(heavy=HEAVY)
-    r = subprocess.run([sys.executable, "-c", code, "train", "--preset", "tiny", "--out", str(tmp_path / "r"), *argv],
-                       capture_output=True, text=True, timeout=60, cwd=tmp_path)
+    r = subprocess.run([sys.executable, "-c", code, *argv], capture_output=True, text=True, timeout=60, cwd=tmp_path)
     lines = r.stdout.strip().splitlines()
     assert len(lines) == 2 and lines[0].startswith(message), r.stdout + r.stderr
     assert lines[1] == "[]" and "Traceback" not in r.stderr
-    assert not (tmp_path / "r").exists()
+    assert not any(tmp_path.iterdir())  # nothing written
 
 
 def test_relative_paths_read_by_the_data_pipelines(tmp_path, monkeypatch):
@@ -205,10 +214,7 @@ def test_relative_paths_read_by_the_data_pipelines(tmp_path, monkeypatch):
         assert os.path.isabs(src.builder_dir) and len(src) == 2, (entry, data_dir)
 
 
-def test_info_checkpoint(tmp_path, capsys):
-    r = _run(["info", "--checkpoint", str(tmp_path / "missing")])
-    assert r.returncode == 1 and r.stderr.strip() == f"seer-jax info: checkpoint directory {tmp_path / 'missing'} " \
-                                                     f"does not exist"
+def test_info_prints_the_config_stored_in_a_checkpoint(tmp_path, capsys):
     import jax
     import numpy as np
 

@@ -7,9 +7,24 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
+
+
+def _exists(path: str | None, what: str, command: str) -> None:
+    """Stop in one line, before JAX loads, when a directory given on the command line is not there."""
+    if path is not None and not os.path.exists(os.path.expanduser(path)):
+        raise SystemExit(f"seer-jax {command}: {what} {os.path.abspath(os.path.expanduser(path))} does not exist")
+
+
+def export(args: argparse.Namespace) -> int:
+    _exists(args.checkpoint, "checkpoint directory", "export")
+    from seer_jax.export import run as run_export
+
+    return run_export(args)
 
 
 def run(args: argparse.Namespace) -> int:
+    _exists(args.export, "export directory", "serve")
     from seer_jax.serve.runtime import ExportError, load_export
     from seer_jax.serve.server import PolicyServer
 
@@ -51,8 +66,6 @@ A self-contained policy artifact that runs with jax and numpy only (its layout: 
 
 
 def register_export(subparsers, name: str, help_text: str) -> None:
-    from seer_jax.cli import lazy
-
     p = subparsers.add_parser(name, help=help_text, description=EXPORT)
     p.add_argument("--checkpoint", help="a seer-jax checkpoint (root, run directory or step directory)")
     p.add_argument("--step", type=int, help="checkpoint step (default: the latest)")
@@ -74,4 +87,4 @@ def register_export(subparsers, name: str, help_text: str) -> None:
     p.add_argument("--ensembling-temp", type=float, help="k of the weights exp(-k i) (default: the config's)")
     p.add_argument("--dataset", help="the dataset whose action normaliser de-normalises (stats of a mixture)")
     p.add_argument("--platforms", help="comma-separated lowering platforms, e.g. cpu,cuda (default: this backend)")
-    p.set_defaults(func=lazy("seer_jax.export:run"))
+    p.set_defaults(func=export)
