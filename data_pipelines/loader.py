@@ -14,6 +14,7 @@ Each yielded batch (this host's share of the global batch, B = batch_size / proc
   action_mask  bool (B, K', A)           false where action t + j lies past the episode end
   instruction  str array (B,)            one of the window's distinct non-empty instructions ("" if none),
                                          or the constant DataConfig.language text
+  episode_step int32 (B,)                the episode step of the window's first frame (decision-step metrics)
 K' = seq_len - atten_goal, A = action_pred_steps.
 
 Frozen-feature mode (DataConfig.features_dir, see `data_pipelines.source_features`) reads no pixels and
@@ -206,6 +207,7 @@ class SeerIterator:
         L, t = self.window.length, len(traj)
         idx, real = frame_indices(start, t, L)
         out["frame_mask"][b] = real
+        out["episode_step"][b] = start
         if self.features:
             self._fill_features(out, b, traj, idx)
         elif frames:
@@ -267,6 +269,7 @@ class SeerIterator:
             "actions": np.empty((B, w.supervised, w.chunk, 7), np.float32),
             "action_mask": np.empty((B, w.supervised, w.chunk), bool),
             "instruction": np.empty((B,), object),
+            "episode_step": np.empty((B,), np.int32),
         }
         chunk = max(1, math.ceil(B / self.num_workers))
 

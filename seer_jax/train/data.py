@@ -76,8 +76,10 @@ class GlobalBatches:
     """Iterator of global train-step batches from a per-host `source`."""
 
     def __init__(self, source: Iterator[dict], cfg: Config, mesh, tokenize: Callable[[np.ndarray], np.ndarray],
-                 grad_accum: int | None = None, batch_size: int | None = None):
-        self.source, self.cfg, self.mesh, self.tokenize = source, cfg, mesh, tokenize
+                 grad_accum: int | None = None, batch_size: int | None = None,
+                 extra: Callable[[dict, dict], dict] | None = None):
+        """`extra(source batch, local batch) -> more (B, ...) arrays` adds keys (validation's diagnostics)."""
+        self.source, self.cfg, self.mesh, self.tokenize, self.extra = source, cfg, mesh, tokenize, extra
         self.accum = cfg.train.grad_accum if grad_accum is None else grad_accum
         self.batch_size = per_host_batch_size(cfg) if batch_size is None else batch_size
         if self.batch_size % self.accum:
@@ -92,6 +94,8 @@ class GlobalBatches:
         check_batch(batch, self.cfg, self.batch_size)
         out = {k: np.asarray(batch[k]) for k in schema_keys(batch) if k != "instruction"}
         out["text_tokens"] = self.tokenize(batch["instruction"])
+        if self.extra is not None:
+            out.update(self.extra(batch, out))
         return out
 
     def __next__(self) -> dict[str, jax.Array]:

@@ -25,6 +25,7 @@ from seer_jax.config import Config
 from seer_jax.losses import FORESIGHT_KEY, foresight_frames, model_inputs, seer_loss
 from seer_jax.model.attention_mask import mask_for
 from seer_jax.model.seer import Seer
+from seer_jax.train import diagnostics
 from seer_jax.train.optimizer import lr_schedule
 from seer_jax.train.state import TrainState, training_model_config
 
@@ -122,15 +123,32 @@ def make_train_step(cfg: Config, mesh, optimizer: optax.GradientTransformation, 
                    out_shardings=(shardings, parallel.replicated(mesh)), donate_argnums=(0,))
 
 
-def make_eval_step(cfg: Config, mesh, shardings: TrainState):
-    """jit(eval)(state, batch) -> mean loss terms, deterministic (no dropout, no random mask)."""
-    loss = make_loss_fn(cfg, mesh)
+def make_eval_step(cfg: Config, mesh, shardings: TrainState, decision_steps: int = diagnostics.DECISION_STEPS):
+    """jit(eval)(state, batch) -> mean loss terms, deterministic (no dropout, no random mask).
+
+    A batch with the decision-step keys (`seer_jax.train.diagnostics`) also gives the summed arm losses at
+    the decision steps with the right and a wrong instruction (`diagnostics.SUMS`; a second forward pass).
+    """
+    mcfg = training_model_config(cfg)
+    model, tcfg = Seer(mcfg), cfg.train
+    mask = mask_for(mcfg, tcfg.phase, False)
+    batch_spec = NamedSharding(mesh, P(parallel.BATCH_AXES))
+
+    def one(params, micro):
+        micro = {k: jax.lax.with_sharding_constraint(v, batch_spec) for k, v in micro.items()}
+        out = _forward(model, params, micro, mask, False, None, tcfg.loss_image)
+        terms = seer_loss(out, micro, mcfg, tcfg, cfg.data.future_steps, cfg.data.pad_mask)[1]
+        if diagnostics.WRONG_TOKENS_KEY in micro:
+            wrong = _forward(model, params, {**micro, "text_tokens": micro[diagnostics.WRONG_TOKENS_KEY]}, mask,
+                             False, None, False)
+            action_mask = micro["action_mask"] if cfg.data.pad_mask else jnp.ones_like(micro["action_mask"])
+            terms.update(diagnostics.decision_sums(out["arm"], wrong["arm"], micro, action_mask, decision_steps))
+        return terms
 
     def evaluate(state: TrainState, batch: dict):
-        key = jax.random.key(0)  # unused: deterministic forward
-        terms = jax.lax.map(lambda m: loss(state.params, state.frozen, m, key, False)[1],
-                            {k: batch[k] for k in model_keys(batch)})
-        return {k: v.mean() for k, v in terms.items()}
+        keys = model_keys(batch) + tuple(k for k in diagnostics.DECISION_KEYS if k in batch)
+        terms = jax.lax.map(lambda m: one(state.full_params(), m), {k: batch[k] for k in keys})
+        return {k: v.sum() if k in diagnostics.SUMS else v.mean() for k, v in terms.items()}
 
     return jax.jit(evaluate, in_shardings=(shardings, batch_shardings(mesh)), out_shardings=parallel.replicated(mesh))
 
