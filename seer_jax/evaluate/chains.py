@@ -4,9 +4,11 @@
 task is valid in the state the previous ones leave (`seer_jax.envs.symbolic`). `evaluate_chains` runs
 them `num_envs` at a time: no reset between subtasks, at most `max_steps` control steps per subtask, a
 chain stops at its first failed subtask, and the policy is told (`reset(mask)`) whenever a world starts a
-new subtask. Metrics: success rate at chain length 1..5, Avg. Len (mean number of subtasks completed,
-with a 95 % confidence interval), per-task success, all written as JSON; optionally a plot and a few
-GIFs of the static camera.
+new subtask. Metrics: success rate at chain length 1..5 and at length k given k - 1, Avg. Len (mean
+number of subtasks completed, with a 95 % confidence interval clamped to [0, 5]), per-task success, and
+"asked vs done": for every subtask attempt, what the policy did (`AttemptOutcomes`), tabulated asked x
+done; all written as JSON; optionally plots (chains.png, asked_vs_done.png) and a few GIFs of the static
+camera.
 """
 
 from __future__ import annotations
@@ -29,6 +31,36 @@ from seer_jax.envs.render import make_renderer
 from seer_jax.envs.tasks import TASKS, instruction, task_id
 
 CHAIN_LENGTH = 5
+NOTHING = "nothing"  # an attempt in which no task's detector fired
+
+
+class AttemptOutcomes:
+    """What each of N worlds did in its current subtask attempt: the asked task once its detector fires,
+    else the first other task whose detector fired during the attempt (the lowest task id when several
+    fire at once), else NOTHING."""
+
+    def __init__(self, n: int):
+        self.first_other = np.full(n, -1, np.int64)
+
+    def observe(self, fired: np.ndarray, asked: np.ndarray, active: np.ndarray) -> np.ndarray:
+        """fired (N, len(TASKS)) bool detectors now, asked (N,) task ids, active (N,) worlds attempting a
+        subtask -> (N,) whether the asked task is done."""
+        fired = np.asarray(fired, bool) & np.asarray(active, bool)[:, None]
+        rows = np.arange(len(asked))
+        ok = fired[rows, asked]
+        other = fired.copy()
+        other[rows, asked] = False
+        new = other.any(axis=1) & (self.first_other < 0)
+        self.first_other = np.where(new, other.argmax(axis=1), self.first_other)
+        return ok
+
+    def end(self, worlds: np.ndarray, ok: np.ndarray, asked: np.ndarray) -> list[str]:
+        """The outcome names of the attempts that end now in `worlds` (bool mask); their record is cleared."""
+        idx = np.flatnonzero(worlds)
+        out = [TASKS[asked[i]] if ok[i] else (TASKS[self.first_other[i]] if self.first_other[i] >= 0 else NOTHING)
+               for i in idx]
+        self.first_other[idx] = -1
+        return out
 
 
 def make_chains(num_chains: int, seed: int = 0, length: int = CHAIN_LENGTH,
@@ -46,27 +78,64 @@ def make_chains(num_chains: int, seed: int = 0, length: int = CHAIN_LENGTH,
                          f"({e}); add tasks") from None
 
 
-def summarize(completed: np.ndarray, chains: list[list[str]], length: int = CHAIN_LENGTH) -> dict:
-    """Metrics from the number of subtasks each chain completed (CALVIN's table)."""
+def _task_order(name: str) -> tuple:
+    return (TASKS.index(name) if name in TASKS else len(TASKS), name)
+
+
+def asked_vs_done(chains: list[list[str]], done: list[list[str]]) -> dict:
+    """What was done when each task was asked, over every subtask attempt (`done[i][k]`: the outcome of
+    chain i's k-th attempt, see `AttemptOutcomes`).
+
+    Rows `asked`, columns `done` (the asked tasks in the same order, so the diagonal is success, then other
+    tasks that were done, then NOTHING); `counts[r][c]`. `other_task`: attempts in which another task was
+    done instead; `nothing`: attempts in which no detector fired.
+    """
+    pairs = [(chain[k], d) for chain, ds in zip(chains, done) for k, d in enumerate(ds)]
+    asked = sorted({a for a, _ in pairs}, key=_task_order)
+    extra = sorted({d for _, d in pairs} - set(asked) - {NOTHING}, key=_task_order)
+    cols = asked + extra + [NOTHING]
+    counts = np.zeros((len(asked), len(cols)), np.int64)
+    for a, d in pairs:
+        counts[asked.index(a), cols.index(d)] += 1
+    return {"asked": asked, "done": cols, "counts": counts.tolist(), "attempts": len(pairs),
+            "other_task": sum(d not in (a, NOTHING) for a, d in pairs), "nothing": sum(d == NOTHING for _, d in pairs)}
+
+
+def summarize(completed: np.ndarray, chains: list[list[str]], length: int = CHAIN_LENGTH,
+              done: list[list[str]] | None = None) -> dict:
+    """Metrics from the number of subtasks each chain completed (CALVIN's table), and with `done` (each
+    chain's attempt outcomes) the asked-vs-done table."""
     completed = np.asarray(completed)
     n = len(completed)
     avg = float(completed.mean())
     half = 1.96 * float(completed.std(ddof=1)) / math.sqrt(n) if n > 1 else float("nan")
     per_task: dict[str, dict] = {}
-    for done, chain in zip(completed, chains):
-        for k, t in enumerate(chain[: min(int(done) + 1, len(chain))]):
+    for c, chain in zip(completed, chains):
+        for k, t in enumerate(chain[: min(int(c) + 1, len(chain))]):
             rec = per_task.setdefault(t, {"attempts": 0, "successes": 0})
             rec["attempts"] += 1
-            rec["successes"] += int(k < done)
+            rec["successes"] += int(k < c)
     for rec in per_task.values():
         rec["success_rate"] = rec["successes"] / rec["attempts"]
-    return {
+    reached = [int((completed >= k).sum()) for k in range(length + 1)]
+    out = {
         "num_chains": n,
         "avg_len": avg,
-        "avg_len_ci95": [avg - half, avg + half],
-        "success_at_length": {str(k): float((completed >= k).mean()) for k in range(1, length + 1)},
+        "avg_len_ci95": ([max(0.0, avg - half), min(float(length), avg + half)] if n > 1  # within [0, length]
+                         else [float("nan")] * 2),
+        "success_at_length": {str(k): reached[k] / n for k in range(1, length + 1)},
+        # P(length >= k | length >= k - 1); None where no chain got that far
+        "success_given_previous": {str(k): reached[k] / reached[k - 1] if reached[k - 1] else None
+                                   for k in range(1, length + 1)},
         "per_task": dict(sorted(per_task.items())),
     }
+    if done is not None:
+        for i, (c, chain, ds) in enumerate(zip(completed, chains, done)):
+            want = min(int(c) + 1, len(chain))
+            if len(ds) != want or list(ds[:c]) != list(chain[:c]):
+                raise ValueError(f"chain {i}: outcomes {ds} do not match {int(c)} completed subtasks of {chain}")
+        out["asked_vs_done"] = asked_vs_done(chains, done)
+    return out
 
 
 class _Gifs:
@@ -129,6 +198,7 @@ def evaluate_chains(policy, variant: str = "D", num_chains: int = 1000, num_envs
     completed = np.zeros(num_chains, np.int64)
     chain_steps = np.zeros(num_chains, np.int64)
     diverged = np.zeros(num_chains, bool)  # the chain's simulation diverged (it failed there)
+    done: list[list[str]] = [[] for _ in range(num_chains)]  # each attempt's outcome (AttemptOutcomes)
     tids = np.array([[task_id(t) for t in c] for _, c in chains], np.int32)
     bar = tqdm(total=num_chains, desc=f"chains ({variant})", unit="chain", disable=not progress)
     t_start = time.time()
@@ -145,6 +215,7 @@ def evaluate_chains(policy, variant: str = "D", num_chains: int = 1000, num_envs
         t = np.zeros(n, np.int64)  # steps in the current subtask
         alive = np.ones(n, bool)
         used = np.zeros(n, np.int64)  # control steps of each chain
+        outcomes = AttemptOutcomes(n)
         policy.reset(np.ones(n, bool))
         while alive.any():
             cur = tids[idx, np.minimum(k, CHAIN_LENGTH - 1)]
@@ -175,8 +246,12 @@ def evaluate_chains(policy, variant: str = "D", num_chains: int = 1000, num_envs
             t += 1
             used += alive
             total_steps += int(alive.sum())
-            ok = np.asarray(env.success_all(start, scene))[np.arange(n), cur] & alive & finite
+            ok = outcomes.observe(np.asarray(env.success_all(start, scene)), cur, alive & finite)
             fail = alive & ~ok & ((t >= max_steps) | ~finite)
+            ended = ok | fail
+            for i, what in zip(np.flatnonzero(ended), outcomes.end(ended, ok, cur)):
+                if real[i]:
+                    done[idx[i]].append(what)
             k = np.where(ok, k + 1, k)
             finished = ok & (k >= CHAIN_LENGTH)
             alive &= ~(fail | finished)
@@ -193,7 +268,7 @@ def evaluate_chains(policy, variant: str = "D", num_chains: int = 1000, num_envs
         bar.update(int(real.sum()))
     bar.close()
     elapsed = time.time() - t_start
-    metrics = summarize(completed, [c for _, c in chains])
+    metrics = summarize(completed, [c for _, c in chains], done=done)
     metrics.update({
         "variant": variant, "max_steps": max_steps, "seed": seed, "num_envs": n,
         "tasks": "all" if tasks is None else list(tasks),
@@ -202,11 +277,12 @@ def evaluate_chains(policy, variant: str = "D", num_chains: int = 1000, num_envs
         "policy": type(policy).__name__, "wall_s": elapsed, "env_steps": total_steps,
         "completed": completed.tolist(), "chain_steps": chain_steps.tolist(),
         "diverged": int(diverged.sum()), "diverged_chains": np.flatnonzero(diverged).tolist(),
-        "chains": [{"init": s0, "tasks": c} for s0, c in chains],
+        "chains": [{"init": s0, "tasks": c, "done": d} for (s0, c), d in zip(chains, done)],
     })
     if out:
         metrics["gifs"] = gif_paths
         metrics["plot"] = str(plot_metrics(metrics, out / "chains.png"))
+        metrics["asked_vs_done_plot"] = str(plot_asked_vs_done(metrics, out / "asked_vs_done.png"))
     path = json_path or (out / "metrics.json" if out else None)
     if path:
         Path(path).parent.mkdir(parents=True, exist_ok=True)
@@ -214,30 +290,91 @@ def evaluate_chains(policy, variant: str = "D", num_chains: int = 1000, num_envs
     return metrics
 
 
-def plot_metrics(metrics: dict, path: str | os.PathLike) -> Path:
-    """Success at chain length 1..5 and per-task success, one PNG."""
+def _pyplot():
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    return plt
+
+
+def plot_metrics(metrics: dict, path: str | os.PathLike) -> Path:
+    """Success at chain length 1..5 (and at k given k - 1) and per-task success, one PNG."""
+    plt = _pyplot()
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(13, 4.5), gridspec_kw={"width_ratios": [1, 3]})
-    sal = metrics["success_at_length"]
-    a1.bar(list(sal), [100 * v for v in sal.values()], color="tab:blue")
-    a1.set_xlabel("chain length")
+    sal, cond = metrics["success_at_length"], metrics["success_given_previous"]
+    x = np.arange(len(sal))
+    a1.bar(x - 0.2, [100 * v for v in sal.values()], 0.4, color="tab:blue", label="length >= k")
+    a1.bar(x + 0.2, [100 * (v or 0.0) for v in cond.values()], 0.4, color="tab:orange", label="given k - 1")
+    a1.set_xticks(x, list(sal))
+    a1.set_xlabel("chain length k")
     a1.set_ylabel("success (%)")
-    a1.set_ylim(0, 100)
+    a1.set_ylim(0, 105)
+    a1.legend(fontsize=8)
     lo, hi = metrics["avg_len_ci95"]
     a1.set_title(f"Avg. Len {metrics['avg_len']:.2f} [{lo:.2f}, {hi:.2f}]")
     pt = metrics["per_task"]
     names = list(pt)
     a2.bar(range(len(names)), [100 * pt[t]["success_rate"] for t in names], color="tab:green")
+    for i, t in enumerate(names):  # successes / attempts on every bar, so that 0 % still shows what ran
+        a2.text(i, 100 * pt[t]["success_rate"] + 1, f"{pt[t]['successes']}/{pt[t]['attempts']}", ha="center",
+                fontsize=6)
     a2.set_xticks(range(len(names)), names, rotation=75, ha="right", fontsize=7)
     a2.set_ylabel("success (%)")
-    a2.set_ylim(0, 100)
+    a2.set_ylim(0, 105)
     a2.set_title(f"per-task success ({metrics['policy']}, variant {metrics['variant']})")
     fig.tight_layout()
     path = Path(path)
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def plot_asked_vs_done(metrics: dict, path: str | os.PathLike) -> Path:
+    """The asked-vs-done table as a heat map: each row's share of attempts, with the counts written in."""
+    plt = _pyplot()
+    t = metrics["asked_vs_done"]
+    counts = np.asarray(t["counts"], float).reshape(len(t["asked"]), len(t["done"]))
+    share = counts / np.maximum(counts.sum(axis=1, keepdims=True), 1)
+    fig, ax = plt.subplots(figsize=(2 + 0.42 * len(t["done"]), 1.6 + 0.32 * len(t["asked"])))
+    ax.imshow(share, cmap="Blues", vmin=0, vmax=1, aspect="auto")
+    for (r, c), v in np.ndenumerate(counts):
+        if v:
+            ax.text(c, r, f"{int(v)}", ha="center", va="center", fontsize=6,
+                    color="white" if share[r, c] > 0.6 else "black")
+    ax.set_xticks(range(len(t["done"])), t["done"], rotation=75, ha="right", fontsize=7)
+    ax.set_yticks(range(len(t["asked"])), t["asked"], fontsize=7)
+    ax.set_xlabel("done (first detector that fired)")
+    ax.set_ylabel("asked")
+    ax.set_title(f"asked vs done ({metrics['policy']}, variant {metrics['variant']}): {t['attempts']} attempts, "
+                 f"{t['other_task']} another task, {t['nothing']} nothing", fontsize=8)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def format_metrics(metrics: dict) -> str:
+    """A plain-text report of one evaluation: Avg. Len, success at k and at k given k - 1, per-task
+    success, and for each asked task what the failed attempts did instead."""
+    lo, hi = metrics["avg_len_ci95"]
+    pct = lambda v: "-" if v is None else f"{100 * v:.1f}%"
+    lines = [f"variant {metrics['variant']}: Avg. Len {metrics['avg_len']:.3f} [{lo:.3f}, {hi:.3f}] over "
+             f"{metrics['num_chains']} chains ({metrics['policy']})",
+             "  success at length k:      " + "  ".join(f"{k}: {pct(v)}" for k, v in metrics["success_at_length"].items()),
+             "  success at k given k - 1: " + "  ".join(f"{k}: {pct(v)}"
+                                                       for k, v in metrics["success_given_previous"].items()),
+             "  per task (successes/attempts):"]
+    lines += [f"    {t:<26} {r['successes']:>5}/{r['attempts']:<5} {pct(r['success_rate'])}"
+              for t, r in metrics["per_task"].items()]
+    table = metrics.get("asked_vs_done")
+    if table:
+        lines.append(f"  asked vs done: {table['attempts']} attempts; failed ones: {table['other_task']} did "
+                     f"another task, {table['nothing']} nothing")
+        for a, row in zip(table["asked"], table["counts"]):
+            wrong = sorted(((c, d) for d, c in zip(table["done"], row) if c and d != a), reverse=True)
+            if wrong:
+                lines.append(f"    asked {a}: " + ", ".join(f"{d} {c}" for c, d in wrong))
+    return "\n".join(lines)

@@ -8,7 +8,8 @@ import pytest
 
 from seer_jax.envs import symbolic
 from seer_jax.envs.env import get_env
-from seer_jax.evaluate.chains import evaluate_chains, make_chains, summarize
+from seer_jax.envs.tasks import TASKS
+from seer_jax.evaluate.chains import NOTHING, AttemptOutcomes, evaluate_chains, make_chains, summarize
 from seer_jax.evaluate.policies import ExpertPolicy, NoopPolicy, Policy, load_policy
 
 
@@ -46,6 +47,64 @@ def test_summarize_counts_lengths_and_tasks():
     assert m["per_task"]["b"]["attempts"] == 3 and m["per_task"]["e"]["attempts"] == 1
     lo, hi = m["avg_len_ci95"]
     assert lo < 2.25 < hi
+    # success at k given k - 1: 3 of 4 reach 1, 2 of those 3 reach 2, both reach 3, 1 of 2 reaches 4 and 5
+    assert m["success_given_previous"] == {"1": 0.75, "2": pytest.approx(2 / 3), "3": 1.0, "4": 0.5, "5": 1.0}
+    none_past_one = summarize(np.array([0, 1]), chains[:2])["success_given_previous"]
+    assert none_past_one["2"] == 0.0 and none_past_one["3"] is None  # no chain reached 2
+
+
+def test_avg_len_interval_lies_in_0_to_5():
+    chains = [["a", "b", "c", "d", "e"]] * 4
+    lo, hi = summarize(np.array([5, 5, 5, 4]), chains)["avg_len_ci95"]  # 4.75 +- 0.49 unclamped
+    assert hi == 5.0 and 4.2 < lo < 4.3
+    lo, hi = summarize(np.array([0, 0, 0, 1]), chains)["avg_len_ci95"]  # 0.25 +- 0.49 unclamped
+    assert lo == 0.0 and 0.7 < hi < 0.8
+
+
+def _ids(*names):
+    return np.array([TASKS.index(n) for n in names])
+
+
+def _fired(n, **worlds):
+    """(n, len(TASKS)) detectors: world i fires the tasks named in worlds[f"w{i}"]."""
+    f = np.zeros((n, len(TASKS)), bool)
+    for key, names in worlds.items():
+        for name in names:
+            f[int(key[1:]), TASKS.index(name)] = True
+    return f
+
+
+def test_attempt_outcomes_from_detectors():
+    asked = _ids("open_drawer", "turn_on_led", "move_slider_left")
+    out = AttemptOutcomes(3)
+    active = np.ones(3, bool)
+    # step 1: world 1 turns the lightbulb on instead; world 2 opens the drawer, then also its own task at step 2
+    ok = out.observe(_fired(3, w1=["turn_on_lightbulb"], w2=["open_drawer"]), asked, active)
+    assert ok.tolist() == [False, False, False]
+    # step 2: world 0 succeeds; world 1 fires close_drawer too (the first other task is kept); world 2 succeeds
+    ok = out.observe(_fired(3, w0=["open_drawer"], w1=["close_drawer"], w2=["move_slider_left"]), asked, active)
+    assert ok.tolist() == [True, False, True]
+    assert out.end(np.array([True, True, True]), ok, asked) == ["open_drawer", "turn_on_lightbulb",
+                                                                 "move_slider_left"]
+    # records are cleared at the end of an attempt; an inactive world's detectors are ignored
+    ok = out.observe(_fired(3, w0=["close_drawer"], w1=["open_drawer"]), asked, np.array([True, False, True]))
+    assert out.end(np.ones(3, bool), ok, asked) == ["close_drawer", NOTHING, NOTHING]
+
+
+def test_asked_vs_done_table():
+    chains = [["open_drawer", "turn_on_led", "close_drawer"], ["turn_on_led", "open_drawer", "close_drawer"],
+              ["open_drawer", "close_drawer", "turn_on_led"]]
+    done = [["open_drawer", "turn_on_lightbulb"], [NOTHING], ["open_drawer", "close_drawer", "turn_on_led"]]
+    m = summarize(np.array([1, 0, 3]), chains, length=3, done=done)
+    t = m["asked_vs_done"]
+    assert t["asked"] == ["open_drawer", "close_drawer", "turn_on_led"]  # playtable task order
+    assert t["done"] == ["open_drawer", "close_drawer", "turn_on_led", "turn_on_lightbulb", NOTHING]
+    assert t["counts"] == [[2, 0, 0, 0, 0],   # open_drawer asked twice, done twice
+                           [0, 1, 0, 0, 0],
+                           [0, 0, 1, 1, 1]]  # turn_on_led: once done, once the lightbulb instead, once nothing
+    assert (t["attempts"], t["other_task"], t["nothing"]) == (6, 1, 1)
+    with pytest.raises(ValueError, match="do not match"):  # a success that is not the asked task
+        summarize(np.array([1, 0, 3]), chains, length=3, done=[["close_drawer", NOTHING]] + done[1:])
 
 
 class FirstSubtaskOnly:
@@ -91,6 +150,8 @@ def test_chain_aborts_at_first_failure():
     for i in np.flatnonzero(done == 0):
         assert m["chain_steps"][i] == 60
     assert m["success_at_length"]["2"] == 0.0
+    for c, rec in zip(done, m["chains"]):  # one outcome per attempted subtask, the asked task when it succeeded
+        assert len(rec["done"]) == c + 1 and rec["done"][:c] == rec["tasks"][:c]
 
 
 class DivergingEnv:
@@ -131,9 +192,12 @@ def test_diverged_world_fails_its_chain_and_is_counted():
 def test_noop_is_the_floor(tmp_path):
     env = get_env("A")
     m = evaluate_chains(NoopPolicy(), "A", num_chains=4, num_envs=4, max_steps=30, env=env, progress=False,
-                        json_path=str(tmp_path / "m.json"))
+                        json_path=str(tmp_path / "m.json"), out_dir=tmp_path, num_gifs=0)
     assert m["avg_len"] == 0.0 and m["chain_steps"] == [30, 30, 30, 30]
     assert json.loads((tmp_path / "m.json").read_text())["avg_len"] == 0.0
+    t = m["asked_vs_done"]  # no detector fires for a policy that does nothing
+    assert t["attempts"] == 4 and t["nothing"] == 4 and t["other_task"] == 0
+    assert (tmp_path / "chains.png").stat().st_size > 1000 and (tmp_path / "asked_vs_done.png").stat().st_size > 1000
 
 
 def test_expert_completes_chains_with_outputs(tmp_path):
@@ -157,11 +221,110 @@ def test_cli_eval_sim_noop(tmp_path, capsys):
     from seer_jax.cli import main
 
     path = tmp_path / "noop.json"
-    rc = main(["eval", "sim", "--policy", "noop", "--variant", "A", "--chains", "4", "--num-envs", "4",
+    rc = main(["eval", "sim", "--policy", "noop", "--variants", "A,B", "--chains", "4", "--num-envs", "4",
                "--max-steps", "5", "--json", str(path)])
     assert rc == 0
     m = json.loads(path.read_text())
-    assert m["avg_len"] == 0.0 and m["num_chains"] == 4 and m["policy"] == "NoopPolicy"
-    assert '"avg_len": 0.0' in capsys.readouterr().out
+    assert m["avg_len"] == 0.0 and m["num_chains"] == 4 and m["policy"] == "NoopPolicy" and m["variant"] == "A"
+    assert list(m["other_variants"]) == ["B"] and m["other_variants"]["B"]["variant"] == "B"
+    assert m["asked_vs_done"]["nothing"] == 4 and m["settings"]["source"]["variants"] == "--variants"
+    out = capsys.readouterr().out
+    assert '"avg_len": 0.0' in out and "success at k given k - 1" in out and "variant B: Avg. Len 0.000" in out
     with pytest.raises(SystemExit):
         main(["eval", "sim", "--variant", "A"])  # neither --checkpoint nor --policy
+    with pytest.raises(SystemExit, match="expected some of A, B, C, D"):
+        main(["eval", "sim", "--policy", "noop", "--variants", "A,E"])
+
+
+EIGHT = ["open_drawer", "close_drawer", "move_slider_left", "move_slider_right", "turn_on_lightbulb",
+         "turn_off_lightbulb", "turn_on_led", "turn_off_led"]
+
+
+@pytest.fixture(scope="module")
+def small_checkpoint(tmp_path_factory):
+    """A `tiny` checkpoint at 32 px whose data metadata names a build-sim data set of 8 tasks on B, A, C."""
+    import jax
+
+    from seer_jax.config import get_preset
+    from seer_jax.model.seer import param_shapes
+    from seer_jax.train.checkpoint import save_checkpoint
+
+    root = tmp_path_factory.mktemp("ckpt")
+    builder = root / "data" / "playtable_demos" / "1.0.0"
+    builder.mkdir(parents=True)
+    (root / "data" / "build_sim.json").write_text(json.dumps({"variants": ["B", "A", "C"], "tasks": EIGHT,
+                                                              "image_size": 32}))
+    cfg = get_preset("tiny")
+    assert cfg.model.image_size == 32
+    meta = {"datasets": [{"name": "playtable_demos", "builder_dir": str(builder), "split": "train", "stats": None,
+                          "normalization": {"mode": "none", "fixed_scale": [1.0] * 6, "action_stats": {}}}]}
+    rng = np.random.default_rng(0)  # random weights of the tiny shapes (nothing compiled)
+    params = jax.tree.map(lambda x: rng.standard_normal(x.shape).astype(x.dtype), param_shapes(cfg.model))
+    save_checkpoint(root / "run", 3, params, cfg, norm_stats=meta)
+    return root
+
+
+def _sim_args(*argv):
+    import argparse
+
+    from seer_jax.evaluate import cli
+
+    parser = argparse.ArgumentParser()
+    cli.register(parser.add_subparsers(), "eval", "")
+    return parser.parse_args(["eval", "sim", *argv])
+
+
+def test_eval_sim_defaults_come_from_the_checkpoint(small_checkpoint):
+    from seer_jax.evaluate.cli import sim_settings
+
+    s = sim_settings(_sim_args("--checkpoint", str(small_checkpoint / "run")))
+    assert s["image_size"] == 32 and s["tasks"] == EIGHT and s["variants"] == ["D", "B"]
+    assert s["trained_on"] == ["B", "A", "C"] and "build_sim.json" in s["source"]["tasks"]
+    s = sim_settings(_sim_args("--checkpoint", str(small_checkpoint / "run"), "--image-size", "64", "--tasks", "all",
+                               "--variant", "C"))  # explicit flags win
+    assert s["image_size"] == 64 and s["tasks"] is None and s["variants"] == ["C"]
+    builtin = sim_settings(_sim_args("--policy", "noop"))
+    assert builtin["image_size"] == 128 and builtin["tasks"] is None and builtin["variants"] == ["D"]
+    with pytest.raises(SystemExit, match="does not exist"):
+        sim_settings(_sim_args("--checkpoint", str(small_checkpoint / "nowhere")))
+
+
+def test_eval_sim_defaults_without_build_metadata(small_checkpoint, tmp_path):
+    import shutil
+
+    from seer_jax.evaluate.cli import sim_settings
+
+    moved = tmp_path / "run"
+    shutil.copytree(small_checkpoint / "run", moved)
+    (small_checkpoint / "data" / "build_sim.json").rename(tmp_path / "away.json")
+    try:
+        s = sim_settings(_sim_args("--checkpoint", str(moved)))
+    finally:
+        (tmp_path / "away.json").rename(small_checkpoint / "data" / "build_sim.json")
+    assert s["image_size"] == 32 and s["tasks"] is None and s["variants"] == ["D"]
+    assert "no build_sim.json" in s["source"]["tasks"] and "pass --tasks" in s["source"]["tasks"]
+
+
+def test_cli_eval_sim_runs_the_checkpoint_on_its_defaults(small_checkpoint, tmp_path, monkeypatch, capsys):
+    """The CLI hands the checkpoint's defaults to the evaluation, D first and then the training variant."""
+    from seer_jax.cli import main
+    from seer_jax.evaluate import chains
+
+    calls = []
+
+    def fake_evaluate(policy, variant, num_chains, num_envs, **kw):
+        calls.append({"variant": variant, "policy": type(policy).__name__, **kw})
+        done = np.zeros(num_chains, np.int64)
+        tasks = [c for _, c in make_chains(num_chains, kw["seed"], tasks=kw["tasks"])]
+        return {**summarize(done, tasks, done=[[NOTHING]] * num_chains), "variant": variant, "policy": "Seer",
+                "wall_s": 0.0, "diverged": 0}
+
+    monkeypatch.setattr(chains, "evaluate_chains", fake_evaluate)
+    path = tmp_path / "m.json"
+    assert main(["eval", "sim", "--checkpoint", str(small_checkpoint / "run"), "--chains", "3", "--num-envs", "3",
+                 "--json", str(path)]) == 0
+    assert [c["variant"] for c in calls] == ["D", "B"]
+    assert all(c["image_size"] == 32 and c["tasks"] == EIGHT and c["policy"] == "Policy" for c in calls)
+    m = json.loads(path.read_text())
+    assert m["variant"] == "D" and list(m["other_variants"]) == ["B"]
+    assert "image_size 32 from the checkpoint's model.image_size" in capsys.readouterr().out
