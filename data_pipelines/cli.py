@@ -1,4 +1,4 @@
-"""`seer-jax data ...`: stats, convert-libero, convert-calvin, inspect, precompute-features, build-sim.
+"""`seer-jax data ...`: stats, convert-libero, convert-calvin, inspect, verify, precompute-features, build-sim.
 
 (`seer-jax bench data` lives in `data_pipelines.bench`.)
 """
@@ -50,6 +50,12 @@ def _convert_calvin(args) -> int:
     for path in convert_calvin(args.dir, args.out, args.name, args.play, args.except_lang_idx, args.overwrite):
         print(f"wrote {path}")
     return 0
+
+
+def _verify(args) -> int:
+    from data_pipelines.verify import run
+
+    return run(args.path, args.data_dir, args.split, None if args.episodes == 0 else args.episodes)
 
 
 def _inspect(args) -> int:
@@ -190,6 +196,16 @@ def register(subparsers, name: str, help_text: str) -> None:
     p.add_argument("--sheet", default="windows.png", help="contact sheet PNG path ('' = none)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(func=_inspect)
+
+    p = sub.add_parser("verify", help="check a data set end to end: record CRCs, schema, images, value ranges, "
+                       "NaN/inf; one line per problem, exit status 1 if any")
+    p.add_argument("path", help="builder dir, dataset dir, name under --data-dir, or a folder of data sets "
+                                "('PATH@SPEC' names the standardize function)")
+    p.add_argument("--data-dir", default=None, help="TFDS data dir to look names up in")
+    p.add_argument("--split", action="append", help="split to check (repeatable; default: every split)")
+    p.add_argument("--episodes", type=int, default=0, help="episodes per split parsed and value-checked "
+                                                           "(0 = all); CRCs are checked for every record")
+    p.set_defaults(func=_verify)
 
     p = sub.add_parser("precompute-features", help="run the frozen MAE encoder over data sets and store the "
                        "features for frozen-feature training (data.features_dir)")

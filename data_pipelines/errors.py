@@ -14,3 +14,11 @@ class DataError(ValueError):
         if key:
             where += f" key {key}"
         super().__init__(f"{where}: {message}")
+
+
+class CorruptRecordError(DataError):
+    """A TFRecord whose framing or CRC is wrong. `path` is the file, `offset` the byte where the record starts."""
+
+    def __init__(self, dataset: str, episode: str | int | None, path: str, offset: int, message: str):
+        self.path, self.offset = path, offset
+        super().__init__(dataset, episode, "record", f"{path}: record at byte {offset}: {message}")

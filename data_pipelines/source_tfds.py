@@ -10,17 +10,19 @@ filtered episodes before decoding, and decodes and resizes (CLIP-style) the two 
 `num_workers` parallel calls, order preserved. The random shift's edge padding happens later, once, when a
 trajectory enters a window pool (in TensorFlow it cost this stage 13 % more CPU: docs/data.md).
 
-Bad input: a failed decode or parse stops the stream at that episode; the episode is then re-read
-eagerly to name the key and step at fault. With `skip_bad` it is counted as skipped and reading resumes
-at the next position.
+Bad input: every record is read with its CRC and checked (`data_pipelines.tfrecord`); a CRC mismatch, a
+failed decode or a failed parse stops the stream at that episode, which is then re-read eagerly to name
+what is wrong: a `CorruptRecordError` with the file and the record's byte offset, or the key and step at
+fault. A corrupt record header stops already when the split is opened. With `skip_bad` a bad episode is
+counted as skipped and reading resumes at the next position.
 """
 
 from __future__ import annotations
 
 import collections
 import itertools
+import logging
 import os
-import struct
 import threading
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
@@ -29,12 +31,15 @@ import numpy as np
 
 from data_pipelines import paths
 from data_pipelines import standardize as std
-from data_pipelines.errors import DataError
+from data_pipelines import tfrecord
+from data_pipelines.errors import CorruptRecordError, DataError
 from data_pipelines.images import tf_resize
 from data_pipelines.schema import Trajectory, validate
 from data_pipelines.tf_setup import tf, tfds
 
 IMG = "__image__/"
+MAX_LOGGED = 5  # skipped bad episodes logged per source
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -53,23 +58,20 @@ def resolve_builder_dir(entry: str, data_dir: str | None) -> tuple[str, str | No
     return paths.resolve_entry(entry, data_dir, exists=tf.io.gfile.exists, glob=tf.io.gfile.glob)
 
 
-def record_ranges(path: str) -> list[tuple[int, int]]:
-    """(offset of the data, length) of every record of an uncompressed TFRecord file, from its headers."""
+def record_ranges(path: str, dataset: str | None = None) -> list[tuple[int, int]]:
+    """(offset of the data, length) of every record of an uncompressed TFRecord file, from its headers
+    (their CRCs checked)."""
     out = []
     size = tf.io.gfile.stat(path).length
     with tf.io.gfile.GFile(path, "rb") as f:
         off = 0
         while off < size:
             f.seek(off)
-            head = f.read(12)
-            if len(head) < 12:
-                raise DataError(path, None, None, f"truncated TFRecord header at byte {off}")
-            (n,) = struct.unpack("<Q", head[:8])
-            out.append((off + 12, n))
-            off += 12 + n + 4
-    if off != size:
-        raise DataError(path, None, None, f"TFRecord file ends inside a record ({size} bytes, last record "
-                        f"ends at {off})")
+            n, problem = tfrecord.parse_header(f.read(tfrecord.HEADER), size - off)
+            if problem:
+                raise CorruptRecordError(dataset or path, None, path, off, problem)
+            out.append((off + tfrecord.HEADER, n))
+            off += tfrecord.HEADER + n + tfrecord.FOOTER
     return out
 
 
@@ -86,7 +88,7 @@ class EpisodeIndex:
         for ins in instructions:
             path = ins.filename if os.path.isabs(ins.filename) or "://" in ins.filename else os.path.join(
                 builder.data_dir, ins.filename)
-            ranges = record_ranges(path)
+            ranges = record_ranges(path, dataset)
             if len(ranges) != ins.examples_in_shard:
                 raise DataError(dataset, None, None, f"{path} holds {len(ranges)} records, dataset_info says "
                                 f"{ins.examples_in_shard}")
@@ -111,10 +113,18 @@ class EpisodeIndex:
         the byte offset of its record ("<shard>@<offset>"); feature stores are keyed by it."""
         return f"{os.path.basename(self.files[self.file_idx[pos]])}@{int(self.offsets[pos])}"
 
-    def read_bytes(self, pos: int) -> bytes:
+    def read_bytes(self, pos: int, crc: bool = False) -> bytes:
+        """Episode `pos`'s record data (followed by its 4 CRC bytes with `crc`)."""
         with tf.io.gfile.GFile(self.files[self.file_idx[pos]], "rb") as f:
             f.seek(int(self.offsets[pos]))
-            return f.read(int(self.lengths[pos]))
+            return f.read(int(self.lengths[pos]) + (tfrecord.FOOTER if crc else 0))
+
+    def corrupt(self, pos: int, dataset: str, label: str) -> CorruptRecordError | None:
+        """The error for episode `pos` when its record's data does not match its CRC, else None."""
+        if tfrecord.data_ok(self.read_bytes(pos, crc=True)):
+            return None
+        return CorruptRecordError(dataset, label, self.files[self.file_idx[pos]],
+                                  int(self.offsets[pos]) - tfrecord.HEADER, tfrecord.BAD_DATA)
 
 
 def _flatten(tree, prefix: str = "") -> dict:
@@ -143,6 +153,29 @@ def _skip_decoders(features):
     return tree
 
 
+def episode_label(split: str, pos: int, arrays: dict | None = None) -> str:
+    """How errors name episode `pos` of `split`: its position, and its id where the metadata has one."""
+    text = f"{pos} of split {split!r}"
+    for key in ("episode_metadata/file_path", "episode_metadata/episode_id", "episode_metadata/file"):
+        if arrays is not None and key in arrays:
+            v = np.asarray(arrays[key]).item()
+            text += f" ({key.split('/')[-1]}={v.decode() if isinstance(v, bytes) else v})"
+            break
+    return text
+
+
+def to_trajectory(dataset: str, spec, label: str, arrays: dict) -> Trajectory:
+    """A parsed episode's flat arrays (views under IMG + "primary" / "wrist") -> a validated Trajectory."""
+    primary = arrays.pop(IMG + "primary")
+    wrist = arrays.pop(IMG + "wrist", None)
+    ep = std.RawEpisode(dataset, label, arrays)
+    out = spec.standardize(ep)
+    t = out.state.shape[0]
+    step = out.step if out.step is not None else np.arange(t, dtype=np.int64)
+    return validate(Trajectory(dataset, ep.episode, primary, wrist, out.state, out.action, out.language,
+                               step, out.fingers))
+
+
 class TfdsSource:
     """Episodes of one RLDS dataset (this host's share), read in a given order and standardized."""
 
@@ -157,6 +190,7 @@ class TfdsSource:
         std.check_features(self.spec, self.features, self.name)
         self.split, self.image_size = split, image_size
         self.skip_bad, self.images = skip_bad, images
+        self._num_skipped = 0
         self.num_workers = num_workers or os.cpu_count() or 1
         self.num_parallel_reads = max(1, num_parallel_reads)
         self.index = EpisodeIndex(self.builder, split, self.name)
@@ -181,7 +215,15 @@ class TfdsSource:
 
         return tf.map_fn(one, encoded, fn_output_signature=tf.TensorSpec((s, s, 3), tf.uint8))
 
-    def _parse(self, pos, record):
+    @staticmethod
+    def _checked(framed):
+        """A record's data from its data + CRC bytes; the pipeline stops (diagnosed later) on a mismatch."""
+        ok = tf.numpy_function(tfrecord.data_ok, [framed], tf.bool, stateful=False)
+        with tf.control_dependencies([tf.debugging.Assert(tf.reshape(ok, ()), ["TFRecord CRC mismatch"])]):
+            return tf.strings.substr(framed, 0, tf.strings.length(framed) - tfrecord.FOOTER)
+
+    def _parse(self, pos, framed):
+        record = self._checked(framed)
         ex = self.features.deserialize_example(record, decoders=self._decoders)
         steps = ex["steps"].batch(1 << 30).get_single_element()
         episode = {"steps": steps, **{k: v for k, v in ex.items() if k != "steps"}}
@@ -214,8 +256,11 @@ class TfdsSource:
         ds = tf.data.Dataset.from_generator(gen, output_signature=spec)
         files = self._files
 
-        def read(p, fi, off, n, foot):
-            rec = tf.data.FixedLengthRecordDataset(tf.gather(files, fi), n, header_bytes=off, footer_bytes=foot)
+        crc = tfrecord.FOOTER
+
+        def read(p, fi, off, n, foot):  # the record's data and its CRC
+            rec = tf.data.FixedLengthRecordDataset(tf.gather(files, fi), n + crc, header_bytes=off,
+                                                   footer_bytes=foot - crc)
             return rec.take(1).map(lambda r: (p, r))
 
         ds = ds.interleave(read, cycle_length=self.num_parallel_reads, num_parallel_calls=self.num_parallel_reads,
@@ -228,23 +273,10 @@ class TfdsSource:
 
     # ------------------------------------------------------------------------------------------ numpy
     def label(self, pos: int, arrays: dict | None = None) -> str:
-        text = f"{pos} of split {self.split!r}"
-        for key in ("episode_metadata/file_path", "episode_metadata/episode_id", "episode_metadata/file"):
-            if arrays is not None and key in arrays:
-                v = np.asarray(arrays[key]).item()
-                text += f" ({key.split('/')[-1]}={v.decode() if isinstance(v, bytes) else v})"
-                break
-        return text
+        return episode_label(self.split, pos, arrays)
 
     def trajectory(self, pos: int, arrays: dict) -> Trajectory:
-        primary = arrays.pop(IMG + "primary")
-        wrist = arrays.pop(IMG + "wrist", None)
-        ep = std.RawEpisode(self.name, self.label(pos, arrays), arrays)
-        out = self.spec.standardize(ep)
-        t = out.state.shape[0]
-        step = out.step if out.step is not None else np.arange(t, dtype=np.int64)
-        return validate(Trajectory(self.name, ep.episode, primary, wrist, out.state, out.action, out.language,
-                                   step, out.fingers))
+        return to_trajectory(self.name, self.spec, self.label(pos, arrays), arrays)
 
     def read(self, positions: Iterable[int]) -> Iterator[Item]:
         """Items for `positions` (an iterable of split positions, possibly endless), in that order."""
@@ -286,7 +318,7 @@ class TfdsSource:
                     except DataError as e:
                         if not self.skip_bad:
                             raise
-                        yield Item(pos, None, str(e), bad=True)
+                        yield self._skipped(pos, e)
                         continue
                     yield Item(pos, traj)
                 return
@@ -299,11 +331,22 @@ class TfdsSource:
                 err = self.diagnose(pos, e)
                 if not self.skip_bad:
                     raise err from None
-                yield Item(pos, None, str(err), bad=True)
+                yield self._skipped(pos, err)
+
+    def _skipped(self, pos: int, error: DataError) -> Item:
+        """A bad episode skipped with skip_bad: logged (the first few), and counted where the Item goes."""
+        self._num_skipped += 1
+        if self._num_skipped <= MAX_LOGGED:
+            more = "; further ones are counted, not logged" if self._num_skipped == MAX_LOGGED else ""
+            log.warning("skip_bad: skipping %s%s", error, more)
+        return Item(pos, None, str(error), bad=True)
 
     def diagnose(self, pos: int, error: Exception) -> DataError:
         """Re-read episode `pos` eagerly and name what is wrong with it."""
         label = self.label(pos)
+        corrupt = self.index.corrupt(pos, self.name, label)
+        if corrupt is not None:
+            return corrupt
         record = self.index.read_bytes(pos)
         try:
             ex = self.features.deserialize_example(tf.constant(record), decoders=self._decoders)
