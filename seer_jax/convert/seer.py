@@ -38,7 +38,7 @@ from seer_jax.convert import clip as clip_convert
 from seer_jax.convert import mae as mae_convert
 from seer_jax.convert.shapes import Converted, check_fields, model_shapes
 from seer_jax.convert.sources import is_hf_dir, load_state_dict_file, strip_prefix
-from seer_jax.convert.weights import ConversionError, Report, Weights, check_tree
+from seer_jax.convert.weights import ConversionError, Report, Weights, check_finite, check_tree
 
 DEAD = {
     "action_pose_encoder.*": "unused action encoder of the reference (never called in its forward)",
@@ -186,6 +186,7 @@ def load_component(path: str | Path, kind: str, cfg: ModelConfig, vocab=None, tr
         raise ConversionError(f"--{kind} {path}: the seer-jax checkpoint has no {module!r} (it holds "
                               f"{sorted(loaded['params'])})")
     params = loaded["params"][module]
+    check_finite(jax.device_get(params), f"--{kind} {path}: {module}")
     fields = {n: getattr(loaded["config"].model, n) for n in names}
     report = Report(str(path), "seer-jax checkpoint", converted=len(jax.tree.leaves(params)))
     extras = None
