@@ -2,13 +2,21 @@
 
 Every module of `data_pipelines` imports `tf` and `tfds` from here, so the GPU is hidden from TensorFlow
 before it can initialise CUDA, whatever order the caller imports things in.
+
+TensorFlow's C++ log shows errors only: TF_CPP_MIN_LOG_LEVEL unset or 1 becomes 2 (0 and 3 are kept). 1 is
+what `import jax` sets when it is unset, and it lets through tf.data's "SEVERE STARVATION" warning each time
+a slow training step leaves a prefetched batch waiting. oneDNN's custom CPU kernels are off unless
+TF_ENABLE_ONEDNN_OPTS says otherwise: the pipeline runs none of the ops they speed up, and when on they
+announce themselves on every import.
 """
 
 from __future__ import annotations
 
 import os
 
-os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
+if os.environ.get("TF_CPP_MIN_LOG_LEVEL", "1") == "1":  # unset, or JAX's default
+    os.environ["TF_CPP_MIN_LOG_LEVEL"] = "2"
+os.environ.setdefault("TF_ENABLE_ONEDNN_OPTS", "0")
 
 try:
     import tensorflow as tf

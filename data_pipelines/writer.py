@@ -10,6 +10,8 @@ judging them is the reader's job (`data_pipelines.validate`), and the tests rely
 
 from __future__ import annotations
 
+import contextlib
+import logging
 import os
 from collections.abc import Iterable, Mapping
 from typing import Any
@@ -73,6 +75,38 @@ def _check_shape(arr: np.ndarray, shape: tuple, where: str) -> None:
         raise EpisodeFormatError(f"{where}: expected shape {tuple(shape)}, got {arr.shape}")
 
 
+class _SilentBuilder(tfds.dataset_builders.AdhocBuilder, skip_registration=True):
+    """TFDS's ad-hoc builder without its console lines "Downloading and preparing dataset ..." (nothing is
+    downloaded) and "... downloaded and prepared"; the caller reports what was written."""
+
+    def _log_download_bytes(self) -> None:
+        pass
+
+    def _log_download_done(self) -> None:
+        pass
+
+
+def _no_empty_variant_warning(record: logging.LogRecord) -> bool:
+    return not str(record.msg).startswith("Variant folder")  # the version folder of the set being written
+
+
+@contextlib.contextmanager
+def _quiet_tfds():
+    """TFDS's progress bars off (the caller draws one) and its warning about the unfinished version folder
+    dropped, for the duration of a write."""
+    from tensorflow_datasets.core.utils import tqdm_utils
+
+    bars = getattr(tqdm_utils, "_active", True)
+    tfds.display_progress_bar(False)
+    absl = logging.getLogger("absl")
+    absl.addFilter(_no_empty_variant_warning)
+    try:
+        yield
+    finally:
+        absl.removeFilter(_no_empty_variant_warning)
+        tfds.display_progress_bar(bars)
+
+
 def _keyed(dataset: str, split: str, features, episodes: Iterable[dict]):
     for i, ep in enumerate(episodes):
         _check(features, ep, f"dataset {dataset!r} split {split!r} episode {i}")
@@ -126,11 +160,13 @@ def write_rlds(
         tf.io.gfile.rmtree(builder_dir)
     split_datasets = {s: _keyed(name, s, features, eps) for s, eps in splits.items()}
     config = tfds.download.DownloadConfig(num_shards=num_shards, max_shard_size=max_shard_size)
-    builder = tfds.dataset_builders.store_as_tfds_dataset(
-        name=name, version=version, features=features, split_datasets=split_datasets,
-        data_dir=os.fspath(out_dir), description=description or f"{name} (RLDS, written by seer-jax)",
-        download_config=config, disable_shuffling=True,
-    )
+    with _quiet_tfds():
+        builder = _SilentBuilder(
+            name=name, version=version, features=features, split_datasets=split_datasets,
+            data_dir=os.fspath(out_dir), description=description or f"{name} (RLDS, written by seer-jax)",
+            disable_shuffling=True,
+        )
+        builder.download_and_prepare(download_config=config)
     return os.fspath(builder.data_dir)
 
 

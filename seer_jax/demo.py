@@ -108,7 +108,8 @@ def write_report(out: Path, summary: dict) -> Path:
     lines = [
         "# seer-jax demo report", "",
         f"Machine: {summary['device']} ({summary['num_devices']} device(s)); jax {summary['jax']}; "
-        f"commit {summary['commit']}. Wall time per stage (s): {summary['timings']}.", "",
+        f"commit {summary['commit']}; renderer {summary['data'].get('renderer')}. "
+        f"Wall time per stage (s): {summary['timings']}.", "",
         "## Data", "",
         f"Tasks: {summary['tasks']}. Expert demonstrations on variants {', '.join(summary['data']['variants'])}, "
         f"{summary['data']['image_size']} px: {json.dumps(summary['data'].get('demos', {}))}.", "",
@@ -148,6 +149,7 @@ def run(args: argparse.Namespace) -> int:
     from seer_jax.bench import environment
     from seer_jax.envs.build_data import build_dataset
     from seer_jax.envs.env import get_env
+    from seer_jax.envs.render import RendererUnavailable, select_backend
     from seer_jax.evaluate.chains import evaluate_chains
     from seer_jax.evaluate.policies import make_policy
     from seer_jax.info import parameter_report
@@ -155,6 +157,10 @@ def run(args: argparse.Namespace) -> int:
     from seer_jax.train.loop import train
 
     out = Path(args.out).absolute()
+    try:
+        select_backend()  # before anything is written to --out
+    except RendererUnavailable as e:
+        raise SystemExit(f"seer-jax demo: {e}") from None
     if out.exists() and any(out.iterdir()) and not args.overwrite:
         raise SystemExit(f"seer-jax demo: {out} is not empty; pass --overwrite or choose another --out")
     out.mkdir(parents=True, exist_ok=True)

@@ -3,13 +3,20 @@
 MuJoCo is imported here with its GL backend disabled: with MUJOCO_GL=osmesa, `import mujoco` loads
 PyOpenGL's OSMesa platform, and TensorFlow (the RLDS writer, the data pipelines) then crashes the
 process (seen with tensorflow-cpu 2.21). `mujoco.Renderer` runs in a child process instead
-(`seer_jax.envs.render`), which imports mujoco with the GL backend named by MUJOCO_GL.
+(`seer_jax.envs.render`), which gets MUJOCO_GL from `render.gl_backend()`.
+
+`mujoco.mjx` probes for warp-lang on import and prints "Failed to import warp: ..." when it is missing;
+that probe runs quietly here (whether Warp renders is `render.select_backend`'s question).
 """
 
+import contextlib as _contextlib
+import importlib.machinery as _machinery
+import io as _io
 import os as _os
 import sys as _sys
 
 GL_WORKER_FLAG = "SEER_JAX_GL_WORKER"
+_WARP_PROBE = "mujoco.mjx.warp"
 
 if "mujoco" not in _sys.modules and not _os.environ.get(GL_WORKER_FLAG):
     _gl = _os.environ.get("MUJOCO_GL")
@@ -21,3 +28,34 @@ if "mujoco" not in _sys.modules and not _os.environ.get(GL_WORKER_FLAG):
             del _os.environ["MUJOCO_GL"]
         else:
             _os.environ["MUJOCO_GL"] = _gl
+
+
+class _QuietWarpProbe:
+    """A one-shot import finder: loads `mujoco.mjx.warp` with its stdout captured, and passes on every line
+    except the "No module named 'warp'" reports."""
+
+    @classmethod
+    def find_spec(cls, name, path=None, target=None):
+        if name != _WARP_PROBE:
+            return None
+        _sys.meta_path.remove(cls)
+        spec = _machinery.PathFinder.find_spec(name, path)
+        if spec is None or spec.loader is None:
+            return spec
+        run = spec.loader.exec_module
+
+        def exec_module(module):
+            buf = _io.StringIO()
+            try:
+                with _contextlib.redirect_stdout(buf):
+                    run(module)
+            finally:
+                lines = buf.getvalue().splitlines(keepends=True)
+                _sys.stdout.write("".join(x for x in lines if "No module named 'warp'" not in x))
+
+        spec.loader.exec_module = exec_module
+        return spec
+
+
+if _WARP_PROBE not in _sys.modules and _QuietWarpProbe not in _sys.meta_path:
+    _sys.meta_path.insert(0, _QuietWarpProbe)

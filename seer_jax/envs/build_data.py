@@ -28,7 +28,7 @@ from seer_jax.envs import symbolic
 from seer_jax.envs.chained import MAX_STEPS, initial_states, label_windows, run_chains
 from seer_jax.envs.env import SCENE_OBS_DIM, get_env
 from seer_jax.envs.experts import ExpertConfig, get_expert
-from seer_jax.envs.render import make_renderer
+from seer_jax.envs.render import make_renderer, select_backend
 from seer_jax.envs.rollout import Recording, observe_symbolic, random_valid_task, run_subtasks
 from seer_jax.envs.scene import VARIANTS
 from seer_jax.envs.tasks import TASKS, instruction, task_id
@@ -274,6 +274,7 @@ def build_dataset(out_dir: str | os.PathLike, variants=("A", "B", "C"), episodes
         raise ValueError(f"mode {mode!r} builds chained play: chain_episodes must be >= 1")
     if demos == 0 and play_episodes == 0 and chains == 0:
         raise ValueError("nothing to build: episodes_per_task and play_episodes are both 0")
+    select_backend(render_backend)  # no renderer here: say so (RendererUnavailable) before --out is touched
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     feats = features(image_size)
@@ -284,6 +285,7 @@ def build_dataset(out_dir: str | os.PathLike, variants=("A", "B", "C"), episodes
     result: dict = {"variants": variants, "image_size": image_size, "seed": seed, "worlds": worlds, "mode": mode,
                     "tasks": "all" if len(tasks) == len(TASKS) else tasks,
                     "expert": {"speed": expert.speed, "noise": expert.noise}}
+    result["renderer"] = builders[variants[0]].renderer.name
     if demos:
         per_variant = [t for t in tasks for _ in range(demos)]
         bar = tqdm(total=len(per_variant) * len(variants), desc="demos", unit="ep", disable=not progress)

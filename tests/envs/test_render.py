@@ -1,15 +1,21 @@
 """Rendered cameras show the scene: images vary, a block's colour is in the static view where the block
-is, and the LED's glow appears when it is on. The mujoco.Renderer (OSMesa) backend runs on the CPU; the
-Warp batch renderer is checked against the same expectations when warp-lang is installed."""
+is, and the LED's glow appears when it is on. Both backends meet the same expectations and render the same
+world alike: Warp (warp-lang, no system library) wherever it imports, mujoco.Renderer where an EGL or
+OSMesa library loads. The automatic choice is checked with the library probe patched, whatever this
+machine has."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from seer_jax.envs import symbolic
+from seer_jax.envs import render, symbolic
 from seer_jax.envs.env import get_env
-from seer_jax.envs.render import make_renderer, warp_available
+from seer_jax.envs.render import GL_LIBRARIES, RendererUnavailable, make_renderer, select_backend, warp_available
+
+HAS_GL = any(render.gl_library(lib) for lib in GL_LIBRARIES.values())
+needs_gl = pytest.mark.skipif(not HAS_GL, reason="no EGL or OSMesa library loads on this machine")
+needs_warp = pytest.mark.skipif(not warp_available(), reason="warp-lang not installed")
 
 SIZE = 64
 RED = np.array([0.85, 0.08, 0.08]) * 255
@@ -48,21 +54,64 @@ def _check(backend):
     return static
 
 
+@needs_gl
 def test_mujoco_renderer_shows_the_scene():
     _check("mujoco")
 
 
-@pytest.mark.skipif(not warp_available(), reason="warp-lang not installed")
-@pytest.mark.slow
+@needs_warp
 def test_warp_renderer_shows_the_scene():
     _check("warp")
 
 
-@pytest.mark.skipif(not warp_available(), reason="warp-lang not installed")
+@needs_warp
+@needs_gl
+def test_warp_and_opengl_render_the_same_world_alike():
+    """Warp ray-traces, OpenGL rasterises: they differ along edges (sub-pixel coverage), not in what is where."""
+    env, st = _state(led=1)
+    warp_views = make_renderer(env, SIZE, 2, "warp").render(st)
+    gl_views = make_renderer(env, SIZE, 2, "mujoco").render(st)
+    for view, a, b in zip(("static", "gripper"), warp_views, gl_views):
+        d = np.abs(a.astype(int) - b.astype(int))
+        assert d.mean() < 12, (view, d.mean())
+        assert (d.max(-1) > 32).mean() < 0.2, (view, (d.max(-1) > 32).mean())
+        means = np.abs(a.reshape(-1, 3).mean(0) - b.reshape(-1, 3).mean(0))
+        assert means.max() < 4, (view, means)
+
+
+def _machine(monkeypatch, warp: bool, libs: set):
+    monkeypatch.delenv("MUJOCO_GL", raising=False)
+    monkeypatch.setattr(render, "warp_available", lambda: warp)
+    monkeypatch.setattr(render, "gl_library", lambda name: name in libs)
+
+
+def test_renderer_selection_without_mujoco_gl(monkeypatch):
+    _machine(monkeypatch, warp=True, libs={"EGL", "OSMesa"})
+    assert select_backend() == "warp" and select_backend("mujoco") == "mujoco-egl"
+    _machine(monkeypatch, warp=False, libs={"EGL", "OSMesa"})
+    assert select_backend() == "mujoco-egl"
+    _machine(monkeypatch, warp=False, libs={"OSMesa"})
+    assert select_backend() == "mujoco-osmesa"
+    monkeypatch.setenv("MUJOCO_GL", "egl")
+    with pytest.raises(RendererUnavailable, match="MUJOCO_GL=egl but libEGL does not load"):
+        select_backend()
+    monkeypatch.setenv("MUJOCO_GL", "osmesa")
+    assert select_backend("mujoco") == "mujoco-osmesa"
+
+
+def test_no_renderer_is_one_line_naming_the_fix(monkeypatch):
+    _machine(monkeypatch, warp=False, libs=set())
+    env = get_env("A")
+    for backend, fix in (("auto", "pip install warp-lang"), ("warp", "pip install warp-lang"),
+                         ("mujoco", "EGL or OSMesa")):
+        with pytest.raises(RendererUnavailable, match=fix) as e:
+            make_renderer(env, 32, 1, backend)
+        assert "\n" not in str(e.value)
+
+
+@needs_warp
 @pytest.mark.slow
 def test_warp_renders_poses_alone_as_the_full_forward_pass(monkeypatch):
-    from seer_jax.envs import render
-
     env, st = _state(led=1)
     st = env.step(st, jnp.asarray(np.random.default_rng(0).uniform(-1, 1, (2, 7)), jnp.float32))
     poses = render.WarpRenderer(env, SIZE, 2).render(st)
