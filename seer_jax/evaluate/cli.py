@@ -196,6 +196,9 @@ def register(subparsers, name: str, help_text: str) -> None:
     from seer_jax.evaluate.calvin import add_parser as add_calvin
     from seer_jax.evaluate.libero import add_parser as add_libero
 
+    from seer_jax.evaluate.language import add_parser as add_language
+
     add_calvin(sub)
     add_libero(sub)
+    add_language(sub)
     p.set_defaults(func=lambda a: p.print_help() or 2)
