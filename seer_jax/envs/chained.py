@@ -233,6 +233,8 @@ def measure_starts(variant: str = "A", tasks: Sequence[str] = ARTICULATED, per_t
         "fired_not_asked": dict(sorted(Counter(f"{s.asked} -> {t}" for s in flat for t in s.fired
                                                if t != s.asked).items())),
         "segments_nothing_fired": sum(not s.fired for s in flat),
+        "failed": [{"chain": i, "segment": s.index, "asked": s.asked, "after": w[s.index - 1].asked if s.index else None,
+                    "fired": sorted(s.fired)} for i, w in enumerate(segs) for s in w if not s.success],
         "chain_lengths": np.bincount([len(w) for w in segs], minlength=chain_length + 1).tolist(),
     }
     out["wall_s"] = time.time() - t0
@@ -263,8 +265,9 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     from seer_jax.bench import environment
 
+    provenance = {**environment(), "mujoco": __import__("mujoco").__version__, "dirty_files": _dirty_files()}
     r = measure_starts(args.variant, args.tasks.split(","), args.per_task, args.chains, args.chain_length, args.seed)
-    r = {**environment(), "mujoco": __import__("mujoco").__version__, "dirty_files": _dirty_files(), **r}
+    r = {**provenance, **r}
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)
     Path(args.json).write_text(json.dumps(r, indent=2))
     print(json.dumps({k: v for k, v in r.items() if k != "chained"} | {"chained": r["chained"]}, indent=1)[:4000])

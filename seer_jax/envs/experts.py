@@ -29,6 +29,10 @@ Z_SAFE = 0.14  # travel height of the TCP
 # Lateral travel stays in front of this y: behind it, at travel height, the fingers would catch the sliding
 # door's handle (it hangs at y 0.153-0.165, z 0.12-0.21) and drag the door along.
 Y_FRONT = 0.10
+# The hook gap behind the drawer handle bar (half width along x and y, TCP height below which the fingers
+# are in it) and how far fingers leaving it keep pulling.
+HOOK_HALF_W, HOOK_HALF_GAP, HOOK_TOP = 0.06, 0.018, 0.08
+HOOK_PULL = 0.02
 OPEN, CLOSED = 1.0, -1.0
 CONTACT_SPEED = 0.5  # speed factor of strokes that push something (blocks, drawer, door, switch)
 DRAWER_FULL = 0.15  # m: a lift from the drawer first pulls it open when it is open less than this
@@ -94,11 +98,18 @@ class Planner:
         self.door_handle_z = S.SHELF_Z + 0.07
 
     # Common openings: back out of the cabinet, then rise to travel height, keeping the gripper as it is.
+    # Fingers hooked behind the drawer handle (where an opening stroke stopped by its detector leaves them)
+    # keep pulling while they rise out: held still, the drawer still sliding open ran into them and
+    # bounced back toward shut, to where it could not be closed by a full `tasks.DRAWER_MOVE` any more.
     def _leave(self, s):
+        f = self.f
         yaw = s.angles[2]
-        y = jnp.minimum(s.tcp[1], Y_FRONT)
-        return [_w(s.tcp[0], y, s.tcp[2], yaw, s.grip, tol=0.02),
-                _w(s.tcp[0], y, jnp.maximum(s.tcp[2], Z_SAFE), yaw, s.grip, tol=0.02)]
+        hooked = (jnp.abs(s.tcp[0] - f.drawer_x) < HOOK_HALF_W) & (s.tcp[2] < HOOK_TOP) & \
+                 (jnp.abs(s.tcp[1] - (f.drawer_y - s.drawer - self.handle_gap)) < HOOK_HALF_GAP)
+        y = jnp.minimum(s.tcp[1], Y_FRONT) - jnp.where(hooked, HOOK_PULL, 0.0)
+        z = jnp.where(hooked, HOOK_TOP + 0.03, s.tcp[2])  # the fingertips 1 cm above the drawer front
+        return [_w(s.tcp[0], y, z, yaw, s.grip, tol=0.02),
+                _w(s.tcp[0], y, jnp.maximum(z, Z_SAFE), yaw, s.grip, tol=0.02)]
 
     def _grasp_yaw(self, p, i):
         return wrap_half(p.yaw[i] + jnp.pi / 2)
