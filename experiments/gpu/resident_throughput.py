@@ -62,6 +62,7 @@ def run(cfg, mode: str, args) -> dict:
     from seer_jax.train.step import make_train_step
     from seer_jax.train.text import InstructionTokenizer
 
+    load_before = os.getloadavg()[0]
     mesh = parallel.mesh_from_config(cfg.train)
     optimizer = make_optimizer(cfg.train)
     shardings = state_shardings(abstract_state(cfg, optimizer), mesh)
@@ -95,7 +96,7 @@ def run(cfg, mode: str, args) -> dict:
             close()
     out = {"mode": mode, "samples_per_s": args.steps * cfg.train.batch_size / elapsed,
            "step_ms": elapsed / args.steps * 1e3, "steps_timed": args.steps, "warmup": args.warmup,
-           "warmup_s": warm_s, "open_data_s": open_s}
+           "warmup_s": warm_s, "open_data_s": open_s, "load_avg_1m": [load_before, os.getloadavg()[0]]}
     if not mode.endswith("_data"):
         out["loss_last"] = float(metrics["total"])
     if isinstance(meta, dict) and "resident" in meta:

@@ -111,10 +111,13 @@ class Budget:
                       len(devs))
 
     def placement(self, nbytes: int) -> str | None:
-        """"device", "host" or None (fits neither)."""
-        if self.device is None:
-            return "device" if nbytes * self.num_devices <= self.host else None
-        if nbytes <= self.device and jax.process_count() == 1:
+        """"device", "host" or None (fits neither). Several processes keep their sets in host memory (each
+        gathers its own share of the global batch, as the loader does)."""
+        one = jax.process_count() == 1
+        if self.device is None:  # the devices are the host's memory
+            copies = self.num_devices if one else 1
+            return None if nbytes * copies > self.host else "device" if one else "host"
+        if nbytes <= self.device and one:
             return "device"
         return "host" if nbytes <= self.host else None
 

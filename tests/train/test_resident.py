@@ -1,6 +1,7 @@
 """The resident data set (`seer_jax.train.resident`) against the TFDS loader: same windows, same batches."""
 
 import json
+from dataclasses import replace
 
 import jax
 import numpy as np
@@ -133,6 +134,8 @@ def test_batch_schema_matches_global_batches(rlds_dir):
     host = next(src)  # the per-host numpy schema (validation, host memory)
     assert {k: (np.asarray(v).dtype.kind, np.shape(v)) for k, v in host.items()} == \
         {k: (np.asarray(v).dtype.kind, np.shape(v)) for k, v in loader_batch.items()}
+    via_host = next(GlobalBatches(src, cfg, mesh, tokenize))  # checked like the loader's batches
+    assert {k: (v.dtype, v.shape) for k, v in via_host.items()} == {k: (v.dtype, v.shape) for k, v in ours.items()}
 
 
 @pytest.mark.parametrize("mode", ["per_frame", "per_window"])
@@ -212,7 +215,7 @@ def _params(run):
 
 
 def test_train_resident_and_resume_is_exact(rlds_dir, tmp_path):
-    cfg = override(_config(rlds_dir), FAST)
+    cfg = override(_config(rlds_dir), FAST + ["train.checkpoint_every=2"])
     kw = dict(progress=False, tensorboard=False, tokenizer=tokenize)
     train(cfg, tmp_path / "straight", stop_at=4, **kw)
     train(cfg, tmp_path / "resumed", stop_at=2, **kw)
@@ -227,3 +230,15 @@ def test_train_resident_and_resume_is_exact(rlds_dir, tmp_path):
     losses = [r["total"] for r in map(json.loads, open(tmp_path / "straight" / "metrics.jsonl"))
               if r["split"] == "train"]
     assert len(losses) == 4 and len(set(losses)) == 4  # four different batches
+
+
+def test_mixture_draws_by_the_loaders_probabilities(rlds_dir):
+    cfg = _config(rlds_dir)
+    cfg = replace(cfg, data=replace(cfg.data, datasets=(rlds_dir, rlds_dir), weights=(1.0, 3.0)))
+    src = _resident(cfg, 8)
+    np.testing.assert_allclose(src.probs, [0.25, 0.75])
+    assert src.window_ranges == [(0, EPISODES * STEPS), (EPISODES * STEPS, 2 * EPISODES * STEPS)]
+    spec = src.spec(cfg)
+    rows = np.concatenate([np.asarray(res.draw(spec, src.advance())[0]) for _ in range(100)])
+    assert abs((rows >= EPISODES * STEPS).mean() - 0.75) < 0.06 and rows.min() >= 0
+    assert rows.max() < 2 * EPISODES * STEPS
