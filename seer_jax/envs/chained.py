@@ -201,15 +201,15 @@ def _single(env, expert, tasks, per_task: int, random_start: bool, seed: int, ma
 
 
 def measure_starts(variant: str = "A", tasks: Sequence[str] = ARTICULATED, per_task: int = 32, chains: int = 64,
-                   chain_length: int = 6, seed: int = 0, max_steps: int = MAX_STEPS) -> dict:
+                   chain_length: int = 6, seed: int = 0, max_steps: int = MAX_STEPS, noise: float = 0.0) -> dict:
     """The experts' success per task from home starts, random starts (`reset(random_start=True)`), and
     chained starts (subtasks 2.. of `run_chains` from random starts), with the hindsight labels' agreement."""
     from seer_jax.envs.env import get_env
-    from seer_jax.envs.experts import get_expert
+    from seer_jax.envs.experts import ExpertConfig, get_expert
 
     env = get_env(variant)
-    expert = get_expert(env)
-    out: dict = {"variant": variant, "tasks": list(tasks), "max_steps": max_steps, "seed": seed}
+    expert = get_expert(env, ExpertConfig(noise=noise))
+    out: dict = {"variant": variant, "tasks": list(tasks), "max_steps": max_steps, "seed": seed, "expert_noise": noise}
     t0 = time.time()
     out["home_start"] = _single(env, expert, tasks, per_task, False, seed, max_steps)
     out["random_start"] = _single(env, expert, tasks, per_task, True, seed, max_steps)
@@ -261,12 +261,14 @@ def main(argv=None) -> int:
     p.add_argument("--chains", type=int, default=64)
     p.add_argument("--chain-length", type=int, default=6)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--expert-noise", type=float, default=0.0, help="std of the experts' action noise (build-sim: 0.05)")
     p.add_argument("--json", required=True, help="where to write the results")
     args = p.parse_args(argv)
     from seer_jax.bench import environment
 
     provenance = {**environment(), "mujoco": __import__("mujoco").__version__, "dirty_files": _dirty_files()}
-    r = measure_starts(args.variant, args.tasks.split(","), args.per_task, args.chains, args.chain_length, args.seed)
+    r = measure_starts(args.variant, args.tasks.split(","), args.per_task, args.chains, args.chain_length, args.seed,
+                       noise=args.expert_noise)
     r = {**provenance, **r}
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)
     Path(args.json).write_text(json.dumps(r, indent=2))
