@@ -24,7 +24,8 @@ def _losses(run):
 
 def test_train_and_resume_on_rlds(rlds_dir, tmp_path):
     # the same computation as test_loop's runs, so a session compiles the train step once
-    cfg = override(get_preset("tiny"), FAST + [f"data.datasets={rlds_dir}"])
+    # the TFDS loader itself (data.resident=auto would hold this small set resident: test_resident.py)
+    cfg = override(get_preset("tiny"), FAST + [f"data.datasets={rlds_dir}", "data.resident=off"])
     kw = dict(progress=False, tensorboard=False)
     train(cfg, tmp_path / "straight", stop_at=3, **kw)
     train(cfg, tmp_path / "resumed", stop_at=2, **kw)
