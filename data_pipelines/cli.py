@@ -92,6 +92,7 @@ def _build_sim(args) -> int:
     try:
         from seer_jax.envs.build_data import build_dataset
         from seer_jax.envs.experts import ExpertConfig
+        from seer_jax.envs.render import RendererUnavailable
     except ImportError as e:  # imported only here: JAX and MuJoCo, which the other data commands do not need
         raise SystemExit(f"seer-jax data build-sim needs the MJX playtable (the sim extra: pip install "
                          f"'seer-jax[sim]'); import failed: {e}") from None
@@ -104,7 +105,7 @@ def _build_sim(args) -> int:
                           expert=ExpertConfig(speed=args.expert_speed, noise=args.expert_noise), mode=args.mode,
                           chain_episodes=args.chain_episodes, chain_length=args.chain_length,
                           label_tail=args.label_tail)
-    except (ValueError, FileExistsError) as e:
+    except (ValueError, FileExistsError, RendererUnavailable) as e:
         raise SystemExit(f"seer-jax data build-sim: {e}") from None
     print(json.dumps(r, indent=2))
     return 0

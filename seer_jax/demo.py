@@ -103,41 +103,99 @@ def foresight_figure(ckpt_dir: Path, cfg, out: Path) -> Path:
     return out
 
 
+LOSS_TERMS = ("total", "arm", "gripper", "image")
+DECISION_TERMS = ("decision_arm_right", "decision_arm_wrong", "decision_arm_gap")
+
+
+def _table(header: list[str], rows: list[list]) -> list[str]:
+    return ["| " + " | ".join(header) + " |", "|" + "---|" * len(header),
+            *("| " + " | ".join(str(c) for c in r) + " |" for r in rows)]
+
+
+def _terms(metrics: dict | None, keys) -> list:
+    return [f"{metrics[k]:.4f}" if metrics and isinstance(metrics.get(k), float) else "-" for k in keys]
+
+
+def _chain_row(label: str, m: dict) -> list:
+    lo, hi = m["avg_len_ci95"]
+    return [label, f"{m['avg_len']:.2f} ({lo:.2f}-{hi:.2f})", *(f"{100 * x:.0f} %" for x in m["success_at_length"].values())]
+
+
+def _what_it_does(ev: dict) -> list[str]:
+    """Sentences on what the trained policy did, from its per-task and asked-vs-done records."""
+    d, a = ev["seer"], ev["seer_seen"]
+    first_d, first_a = d["success_at_length"]["1"], a["success_at_length"]["1"]
+    lines = [f"The trained Seer completed the first subtask of {100 * first_d:.0f} % of the chains on the unseen variant D "
+             f"and {100 * first_a:.0f} % on training variant {a['variant']} (the experts: "
+             f"{100 * ev['expert']['success_at_length']['1']:.0f} % on D)."]
+    pt = d["per_task"]
+    good = [t for t, r in pt.items() if r["success_rate"] >= 0.5]
+    bad = [t for t, r in pt.items() if r["success_rate"] < 0.5]
+    if good:
+        lines.append(f"On D it does {', '.join(good)} at least half the times it is asked.")
+    if bad:
+        lines.append(f"It does not reliably do {', '.join(bad)}.")
+    t = d.get("asked_vs_done")
+    if t:
+        lines.append(f"Of {t['attempts']} subtask attempts on D, {t['other_task']} did another task than the one asked "
+                     f"and {t['nothing']} did nothing the detectors recognise (table: `eval_seer/asked_vs_done.png`).")
+    later = d["success_given_previous"].get("2")
+    if later is not None:
+        lines.append(f"A second subtask, which starts where the first ended, succeeded in {100 * later:.0f} % of the "
+                     f"chains that reached it: the demonstrations all start from the home pose, so later subtasks "
+                     f"start out of their distribution (`data build-sim --mode chained` writes play that does not).")
+    return lines
+
+
 def write_report(out: Path, summary: dict) -> Path:
-    ev = summary["eval"]
+    ev, tr = summary["eval"], summary["train"]
+    cfg = summary["config"]
     lines = [
         "# seer-jax demo report", "",
-        f"Machine: {summary['device']} ({summary['num_devices']} device(s)); jax {summary['jax']}; "
-        f"commit {summary['commit']}; renderer {summary['data'].get('renderer')}. "
-        f"Wall time per stage (s): {summary['timings']}.", "",
+        f"Machine: {summary['device']} ({summary['num_devices']} device(s)); jax {summary['jax']}; commit "
+        f"{summary['commit']}; renderer {summary['data'].get('renderer')}.", "",
+        "**How to read the numbers.** A chain is 5 subtasks asked one after another without a reset, as in CALVIN; "
+        "it stops at the first failure. *Avg. Len* is the mean number of subtasks completed per chain (0 to 5), "
+        "with its 95 % interval over chains; column *k* is the share of chains that completed at least *k* "
+        "subtasks.", "",
+        *_table(["stage", "wall time (s)"], [[k, v] for k, v in summary["timings"].items()]), "",
         "## Data", "",
         f"Tasks: {summary['tasks']}. Expert demonstrations on variants {', '.join(summary['data']['variants'])}, "
-        f"{summary['data']['image_size']} px: {json.dumps(summary['data'].get('demos', {}))}.", "",
+        f"{summary['data']['image_size']} px: {summary['data']['demos']['succeeded']} of "
+        f"{summary['data']['demos']['attempted']} attempted demonstrations succeeded and were kept.", "",
         "## Training", "",
-        f"Preset `small` ({summary['params']['trainable']:,} trainable parameters), {summary['train']['step']} steps "
-        f"at batch {summary['config']['train']['batch_size']}. Final train loss terms: "
-        f"{json.dumps({k: round(v, 4) for k, v in (summary['train']['train'] or {}).items() if isinstance(v, float)})}; "
-        f"validation: {json.dumps({k: round(v, 4) for k, v in (summary['train']['val'] or {}).items() if isinstance(v, float)})}.",
-        "", "![losses](losses.png)", "",
+        f"Preset `small` ({summary['params']['trainable']:,} trainable parameters; both encoders trained, the "
+        f"instruction read by `model.text_encoder={cfg['model']['text_encoder']}`), {tr['step']} steps at batch "
+        f"{cfg['train']['batch_size']}, {cfg['model']['image_size']} px.", "",
+        *_table(["loss", *LOSS_TERMS], [["train (last logged step)", *_terms(tr["train"], LOSS_TERMS)],
+                                        ["validation (held-out episodes)", *_terms(tr["val"], LOSS_TERMS)]]), "",
+        f"Rates: {tr['train'].get('samples_per_s', 0.0):.1f} samples/s at the end; learning rate "
+        f"{tr['train'].get('lr', 0.0):.2e} at the last step." if tr["train"] else "", "",
+        "Does the policy listen to the instruction? The arm loss at the decision steps (the first steps of an "
+        "episode, before the motion gives the task away) with the right instruction and with another task's:", "",
+        *_table(["", "right", "wrong", "gap"], [["validation", *_terms(tr["val"], DECISION_TERMS)]]), "",
+        "![losses](losses.png)", "",
         "Foresight: each row is one validation window: input frame, true future frame, predicted future frame "
         "(both views).", "", "![foresight](foresight.png)", "",
-        f"## Chained evaluation on variant D ({ev['seer']['num_chains']} chains, CALVIN protocol)", "",
-        "| policy | Avg. Len (95 % CI) | 1 | 2 | 3 | 4 | 5 |", "|---|---|---|---|---|---|---|",
+        f"## Chained evaluation ({ev['seer']['num_chains']} chains, at most {ev['seer']['max_steps']} steps a subtask)",
+        "",
+        *_table(["policy", "Avg. Len (95 % CI)", *(f">= {k}" for k in range(1, 6))], [
+            _chain_row("expert (scripted, the ceiling), D", ev["expert"]),
+            _chain_row("**Seer, unseen variant D**", ev["seer"]),
+            _chain_row(f"Seer, training variant {ev['seer_seen']['variant']}", ev["seer_seen"]),
+            _chain_row("no-op (the floor), D", ev["noop"])]), "",
+        *_what_it_does(ev), "",
+        *_table(["task (D)", "successes / attempts"],
+                [[t, f"{r['successes']} / {r['attempts']}"] for t, r in ev["seer"]["per_task"].items()]), "",
+        "![per-task](eval_seer/chains.png)", "", "![asked vs done](eval_seer/asked_vs_done.png)", "",
     ]
-    for name, label in (("expert", "expert"), ("seer", "seer"), ("noop", "noop"),
-                        ("seer_seen", f"seer, same chains on training variant {ev['seer_seen']['variant']}")):
-        m = ev[name]
-        lo, hi = m["avg_len_ci95"]
-        s = m["success_at_length"]
-        lines.append(f"| {label} | {m['avg_len']:.2f} ({lo:.2f}-{hi:.2f}) | " + " | ".join(f"{x:.2f}" for x in s.values()) + " |")
-    lines += ["", "Per-task success of the trained model (first-subtask attempts included):", "",
-              "![per-task](eval_seer/chains.png)", ""]
     if ev["seer"].get("gifs"):
         lines += ["A rollout of the trained model:", "", f"![rollout]({Path(ev['seer']['gifs'][0]).relative_to(out)})", ""]
-    lines += ["A CPU-sized model trained for minutes on a few hundred demonstrations is far from the experts; the "
-              "ceiling and floor above are the honest frame, and the training-variant row shows how much of the gap "
-              "is generalisation to the unseen scene. More data, steps and model (`--episodes-per-task`, `--steps`, "
-              "overrides such as `model.num_layers=...`) move it.", ""]
+    lines += ["What to expect: these defaults fit a 2-core CPU in about 15 minutes, so the model is small and sees "
+              "each task a few hundred windows' worth; it should do the first subtask of most chains and rarely more. "
+              "More demonstrations, steps and a larger model move it (`--episodes-per-task`, `--steps`, overrides "
+              "such as `model.num_layers=...`); the GPU recipe is `experiments/gpu/playtable_e2e.sh`, and "
+              "`experiments/results/playtable.md` holds what it measured.", ""]
     path = out / "report.md"
     path.write_text("\n".join(lines))
     return path
@@ -213,12 +271,12 @@ def register(subparsers, name: str, help_text: str) -> None:
                    help="tasks of the demonstrations and the evaluation chains (comma-separated, or 'all'; "
                         "default: the 8 drawer, door, switch and button tasks)")
     p.add_argument("--episodes-per-task", type=int, default=6, help="per task and variant")
-    p.add_argument("--image-size", type=int, default=64)
+    p.add_argument("--image-size", type=int, default=64, help="camera images' side in pixels (data, model, eval)")
     p.add_argument("--num-envs", type=int, default=16, help="worlds simulated together (data and eval)")
     p.add_argument("--steps", type=int, default=300, help="training steps")
-    p.add_argument("--batch-size", type=int, default=16)
+    p.add_argument("--batch-size", type=int, default=16, help="training batch (samples per optimizer step)")
     p.add_argument("--chains", type=int, default=16, help="evaluation chains on variant D")
     p.add_argument("--max-steps", type=int, default=180, help="control steps per subtask (CALVIN: 360)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="seed of the data, the evaluation chains and training")
     p.add_argument("override", nargs="*", help="config overrides section.field=value")
     p.set_defaults(func=run)

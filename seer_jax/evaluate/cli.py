@@ -122,6 +122,7 @@ def _sim(args: argparse.Namespace) -> int:
     from seer_jax.envs.env import get_env
     from seer_jax.envs.experts import ExpertConfig
     from seer_jax.evaluate.chains import evaluate_chains, format_metrics, make_chains
+    from seer_jax.envs.render import RendererUnavailable, select_backend
     from seer_jax.evaluate.policies import load_policy, make_policy
 
     s = sim_settings(args)
@@ -135,6 +136,11 @@ def _sim(args: argparse.Namespace) -> int:
     policy = None
     if args.checkpoint:
         policy = load_policy(args.checkpoint, num_worlds=min(args.num_envs, args.chains), export=args.export)
+    try:
+        if args.checkpoint:  # a model sees images: a renderer must run here, before anything is built
+            select_backend(args.render)
+    except RendererUnavailable as e:
+        raise SystemExit(f"seer-jax eval sim: {e}") from None
     out = Path(args.out) if args.out else None
     results = {}
     for j, variant in enumerate(s["variants"]):

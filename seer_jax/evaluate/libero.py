@@ -140,8 +140,23 @@ class LiberoEpisodeEnv:
             self._task = None
 
 
-def _worker(conn, suite: str, image_size: int):
-    os.environ.setdefault("MUJOCO_GL", "osmesa")
+def gl_environment() -> dict:
+    """The environment robosuite renders with here: MUJOCO_GL from `seer_jax.envs.render.gl_backend` (EGL or
+    OSMesa, whichever library loads, or the user's choice), and with EGL a device id when none is named
+    (robosuite otherwise parses CUDA_VISIBLE_DEVICES, which is empty on a CPU machine)."""
+    from seer_jax.envs.render import GL_FIX, RendererUnavailable, gl_backend
+
+    gl = gl_backend()
+    if gl is None:
+        raise RendererUnavailable(f"the LIBERO environments render with OpenGL: {GL_FIX}")
+    env = {"MUJOCO_GL": gl}
+    if gl == "egl" and not os.environ.get("MUJOCO_EGL_DEVICE_ID"):
+        env["MUJOCO_EGL_DEVICE_ID"] = "0"
+    return env
+
+
+def _worker(conn, suite: str, image_size: int, gl_env: dict):
+    os.environ.update(gl_env)
     try:
         env = LiberoEpisodeEnv(suite, image_size)
         conn.send(("ready", None))
@@ -165,10 +180,11 @@ class EnvPool:
 
     def __init__(self, suite: str, n: int, image_size: int = IMAGE_SIZE):
         ctx = mp.get_context("spawn")  # JAX in the parent must not be forked
+        gl_env = gl_environment()
         self._conns, self._procs = [], []
         for _ in range(n):
             parent, child = ctx.Pipe()
-            p = ctx.Process(target=_worker, args=(child, suite, image_size), daemon=True)
+            p = ctx.Process(target=_worker, args=(child, suite, image_size, gl_env), daemon=True)
             p.start()
             self._conns.append(parent)
             self._procs.append(p)
@@ -448,9 +464,12 @@ def record_rollouts(policy, out_dir: str, name: str, suite: str = "libero_10", t
 
 # ---- CLI --------------------------------------------------------------------------------------------------
 def _run(args: argparse.Namespace) -> int:
+    from seer_jax.envs.render import RendererUnavailable
+
     try:
         import_libero(envs=False)
-    except LiberoUnavailable as e:
+        gl_environment()
+    except (LiberoUnavailable, RendererUnavailable) as e:
         raise SystemExit(f"error: {e}") from e
     from seer_jax.evaluate.policies import load_policy
 

@@ -203,7 +203,7 @@ def test_noop_is_the_floor(tmp_path):
 def test_expert_completes_chains_with_outputs(tmp_path):
     env = get_env("A")
     m = evaluate_chains(ExpertPolicy(env), "A", num_chains=4, num_envs=4, seed=2, env=env, progress=False,
-                        out_dir=tmp_path, num_gifs=1, image_size=32, render_backend="mujoco")
+                        out_dir=tmp_path, num_gifs=1, image_size=32, render_backend="auto")
     # The expert reaches Avg. Len 4.36 over 64 chains (docs/playtable.md); 4 chains vary, noop gives 0.
     assert m["avg_len"] >= 2.5 and m["success_at_length"]["1"] >= 0.75, m["completed"]
     assert (tmp_path / "metrics.json").exists() and (tmp_path / "chains.png").stat().st_size > 1000

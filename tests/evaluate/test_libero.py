@@ -14,6 +14,11 @@ pytest.importorskip("libero.libero.benchmark", reason="the LIBERO environments (
 from data_pipelines.source_tfds import TfdsSource  # noqa: E402
 
 from seer_jax.evaluate import libero  # noqa: E402
+from seer_jax.envs.render import gl_backend  # noqa: E402
+
+if gl_backend() is None:
+    pytest.skip("the LIBERO environments render with OpenGL and neither libEGL nor libOSMesa loads here",
+                allow_module_level=True)
 
 
 class ZeroPolicy:
