@@ -123,7 +123,7 @@ def run_chains(env: PlayTableEnv, expert: ScriptedExpert, state: EnvState, chain
         if not alive.any():
             break
         key, k, kr = jax.random.split(key, 3)
-        ids = jnp.asarray(cur)
+        ids = jnp.array(cur)  # a copy: `cur` changes in place while dispatched work may still read it
         if est is None:
             est = expert.start(scene, ids, jax.random.split(kr, n))
         else:  # new subtasks, and retries where a plan ran out before its detector fired
