@@ -270,10 +270,10 @@ def register(subparsers, name: str, help_text: str) -> None:
     p.add_argument("--tasks", default=",".join(DEMO_TASKS),
                    help="tasks of the demonstrations and the evaluation chains (comma-separated, or 'all'; "
                         "default: the 8 drawer, door, switch and button tasks)")
-    p.add_argument("--episodes-per-task", type=int, default=6, help="per task and variant")
+    p.add_argument("--episodes-per-task", type=int, default=8, help="per task and variant")
     p.add_argument("--image-size", type=int, default=64, help="camera images' side in pixels (data, model, eval)")
     p.add_argument("--num-envs", type=int, default=16, help="worlds simulated together (data and eval)")
-    p.add_argument("--steps", type=int, default=300, help="training steps")
+    p.add_argument("--steps", type=int, default=400, help="training steps")
     p.add_argument("--batch-size", type=int, default=16, help="training batch (samples per optimizer step)")
     p.add_argument("--chains", type=int, default=16, help="evaluation chains on variant D")
     p.add_argument("--max-steps", type=int, default=180, help="control steps per subtask (CALVIN: 360)")

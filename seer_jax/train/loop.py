@@ -125,8 +125,9 @@ def open_source(cfg: Config, split: str, batch_size: int, process_index: int, pr
                 stats: list | None = None):
     """This process's data source: `batch_size` windows per batch (its share of the global batch).
 
-    `cfg.data.datasets == ("synthetic",)` gives the in-memory stand-in; anything else goes to the data
-    pipelines (`data_pipelines.loader.make_iterator`), with the normalisation `stats` of a resumed run.
+    `cfg.data.datasets == ("synthetic",)` gives the in-memory stand-in; anything else goes to a resident copy
+    (`data.resident`, `seer_jax.train.resident`) or to the data pipelines' loader
+    (`data_pipelines.loader.make_iterator`), with the normalisation `stats` of a resumed run.
     """
     if tuple(cfg.data.datasets) == ("synthetic",):
         from seer_jax.train.synthetic import SyntheticSource

@@ -126,7 +126,8 @@ def _metrics(run, split):
 def test_two_steps_from_features_match_pixels(data, tmp_path):
     kw = dict(stop_at=2, progress=False, tensorboard=False, val_split="train", eval_batches=1)
     extra = FAST + ["train.eval_every=2"]  # the validation loss and the foresight panel at step 2
-    train(override(data["pixels"], extra), tmp_path / "pixels", **kw)
+    # the pixel run reads the loader, as the feature run does (a resident copy samples other windows)
+    train(override(data["pixels"], extra + ["data.resident=off"]), tmp_path / "pixels", **kw)
     train(override(data["feature_cfg"], extra), tmp_path / "features", **kw)
     for split, steps in (("train", [1, 2]), ("val", [2])):
         a, b = _metrics(tmp_path / "pixels", split), _metrics(tmp_path / "features", split)
