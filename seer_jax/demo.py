@@ -191,8 +191,9 @@ def write_report(out: Path, summary: dict) -> Path:
     ]
     if ev["seer"].get("gifs"):
         lines += ["A rollout of the trained model:", "", f"![rollout]({Path(ev['seer']['gifs'][0]).relative_to(out)})", ""]
-    lines += ["What to expect: these defaults fit a 2-core CPU in about 15 minutes, so the model is small and sees "
-              "each task a few hundred windows' worth; it should do the first subtask of most chains and rarely more. "
+    lines += ["What to expect: these defaults fit a 2-core CPU in about 15 minutes, so the model is small and trains "
+              "on a few thousand windows; it is far from the experts, completes a minority of first subtasks and "
+              "rarely a second (the recorded fresh-machine runs are `experiments/results/demo_fresh_machine_cpu_*.json`). "
               "More demonstrations, steps and a larger model move it (`--episodes-per-task`, `--steps`, overrides "
               "such as `model.num_layers=...`); the GPU recipe is `experiments/gpu/playtable_e2e.sh`, and "
               "`experiments/results/playtable.md` holds what it measured.", ""]
