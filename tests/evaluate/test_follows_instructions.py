@@ -1,9 +1,9 @@
-"""Closed loop on the CPU: a small Seer trained on the drawer and the sliding door does what it is asked.
+"""Closed loop on the CPU: a small Seer trained on the 8 articulated-object tasks does what it is asked.
 
-The chains' first subtasks ask for open/close drawer or move the door left/right, whichever the start state
-allows; the asked-vs-done table counts, for every attempt, the task whose detector fired. A policy that
-reads its instruction does the asked task more often than the other object's task (with the `small` text
-tower frozen at random init, as before `train.train_encoders`, it did one task whatever it was asked).
+The chains ask for the drawer, sliding door, switch and button tasks, whichever the state allows; the
+asked-vs-done table counts, for every attempt, the task whose detector fired. A policy that reads its
+instruction does the asked task more often than another (with the `small` text tower frozen at random
+init, as before `train.train_encoders`, it did one task whatever it was asked).
 """
 
 import pytest
@@ -14,7 +14,8 @@ from seer_jax.evaluate.chains import NOTHING, evaluate_chains
 from seer_jax.policy import Policy
 from seer_jax.train.loop import train
 
-TASKS = ("open_drawer", "close_drawer", "move_slider_left", "move_slider_right")
+TASKS = ("open_drawer", "close_drawer", "move_slider_left", "move_slider_right", "turn_on_lightbulb",
+         "turn_off_lightbulb", "turn_on_led", "turn_off_led")
 
 
 @pytest.mark.slow
