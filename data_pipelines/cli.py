@@ -8,15 +8,18 @@ from __future__ import annotations
 import json
 import os
 
+INSPECT_EPISODES, PROPOSE_EPISODES = 200, 10
+
 
 def _entry(entry: str, data_dir: str | None, command: str) -> str:
-    """A data set entry as its absolute builder directory, checked before TensorFlow loads (one line if absent)."""
-    from data_pipelines.paths import absolute_entry
+    """A data set entry as its absolute builder directory and spec, checked before TensorFlow loads (one line
+    if the data set or the spec file is absent, or the spec is bad)."""
+    from data_pipelines.standardize import SpecError, checked_entry
 
     try:
-        return absolute_entry(entry, data_dir)
-    except FileNotFoundError as e:
-        raise SystemExit(f"seer-jax data {command}: {e}") from None
+        return checked_entry(entry, data_dir)
+    except (FileNotFoundError, KeyError, SpecError) as e:
+        raise SystemExit(f"seer-jax data {command}: {e.args[0] if isinstance(e, KeyError) else e}") from None
 
 
 def _stats(args) -> int:
@@ -28,7 +31,7 @@ def _stats(args) -> int:
     try:
         src = TfdsSource(entry, args.data_dir, args.split, images=False, skip_bad=args.skip_bad)
         result = stats.compute(src, max_samples=args.max_samples)
-    except (DataError, KeyError) as e:  # bad data, or an unknown standardize function
+    except (DataError, KeyError) as e:  # bad data, or an unknown dataset spec
         raise SystemExit(f"seer-jax data stats: {e.args[0] if isinstance(e, KeyError) else e}") from None
     path = stats.save(result, args.out or stats.default_path(src.builder_dir, src.spec.name, src.split))
     print(f"{result['num_episodes']} episodes, {result['num_transitions']} transitions; filtered "
@@ -60,13 +63,23 @@ def _verify(args) -> int:
 
 def _inspect(args) -> int:
     entry = _entry(args.path, args.data_dir, "inspect")
+    if args.propose_spec is not None and "@" in entry:
+        raise SystemExit("seer-jax data inspect: --propose-spec reads the data set without a spec; drop the '@...'")
     from data_pipelines.errors import DataError
-    from data_pipelines.inspect_data import run
 
+    episodes = args.episodes if args.episodes is not None else (PROPOSE_EPISODES if args.propose_spec is not None
+                                                                  else INSPECT_EPISODES)
     try:
+        if args.propose_spec is not None:
+            from data_pipelines.propose_spec import run as propose
+
+            propose(entry, args.split, episodes or None, args.propose_spec or None)
+            return 0
+        from data_pipelines.inspect_data import run
+
         run(entry, args.data_dir, args.split, args.image_size, args.window, args.seq_len,
-            None if args.episodes == 0 else args.episodes, args.windows, args.sheet, args.json)
-    except (DataError, KeyError) as e:  # bad data, or an unknown standardize function
+            None if episodes == 0 else episodes, args.windows, args.sheet, args.json)
+    except (DataError, KeyError, FileExistsError) as e:  # bad data, an unknown spec, a draft already there
         raise SystemExit(f"seer-jax data inspect: {e.args[0] if isinstance(e, KeyError) else e}") from None
     return 0
 
@@ -123,6 +136,15 @@ that fired (hindsight labels), one episode each. Train on one with --data OUT/pl
 (docs/playtable.md)."""
 
 
+INSPECT = """\
+Schema, counts, standardized action/state ranges, instructions and a contact sheet of windows.
+
+With --propose-spec, a data set that no shipped spec reads gets a draft spec instead: image keys by shape
+and name, state and action keys by name and size, the gripper's range and which end is open, language
+keys, every guess marked, and the value ranges of every key. Edit it, then inspect and train with
+PATH@OUT.toml (docs/data.md, 'Your own data set')."""
+
+
 def _add_build_sim(sub) -> None:
     p = sub.add_parser("build-sim", help="build MJX playtable demonstrations and play data (RLDS; the sim extra)",
                        description=BUILD_SIM)
@@ -157,7 +179,7 @@ def register(subparsers, name: str, help_text: str) -> None:
 
     p = sub.add_parser("stats", help="normalization statistics of a dataset (JSON beside the data)")
     p.add_argument("dataset", help="builder dir, dataset dir or name under --data-dir; 'PATH@SPEC' names the "
-                                   "standardize function")
+                                   "dataset spec (a shipped name or a .toml file)")
     p.add_argument("--data-dir", default=None, help="TFDS data dir to look data set names up in")
     p.add_argument("--split", default="train", help="TFDS split (slices allowed: train[:90%%]; default train)")
     p.add_argument("--out", default=None, help="JSON path (default: beside the data, else ~/.cache/seer_jax/stats)")
@@ -184,12 +206,17 @@ def register(subparsers, name: str, help_text: str) -> None:
     p.add_argument("--overwrite", action="store_true", help="replace a data set of that name in OUT")
     p.set_defaults(func=_convert_calvin)
 
-    p = sub.add_parser("inspect", help="schema, counts, ranges and a contact sheet of windows")
+    p = sub.add_parser("inspect", help="schema, counts, ranges and a contact sheet of windows; --propose-spec "
+                       "drafts a dataset spec", description=INSPECT)
     p.add_argument("path", help="builder dir, dataset dir or name under --data-dir ('PATH@SPEC' names the "
-                                "standardize function)")
+                                "dataset spec: a shipped name or a .toml file)")
     p.add_argument("--data-dir", default=None, help="TFDS data dir to look data set names up in")
     p.add_argument("--split", default="train", help="TFDS split (default train)")
-    p.add_argument("--episodes", type=int, default=200, help="episodes to scan (0 = all)")
+    p.add_argument("--episodes", type=int, default=None, help=f"episodes to scan (0 = all; default "
+                   f"{INSPECT_EPISODES}, {PROPOSE_EPISODES} with --propose-spec)")
+    p.add_argument("--propose-spec", nargs="?", const="", default=None, metavar="OUT.toml",
+                   help="write a draft dataset spec proposed from the FeaturesDict and the first episodes, every "
+                        "guess marked (default file ./<name>.toml)")
     p.add_argument("--windows", type=int, default=4, help="windows on the contact sheet")
     p.add_argument("--window", type=int, default=13, help="L frames per window")
     p.add_argument("--seq-len", type=int, default=10, help="K: frames the model reads (green border)")
@@ -201,7 +228,7 @@ def register(subparsers, name: str, help_text: str) -> None:
     p = sub.add_parser("verify", help="check a data set end to end: record CRCs, schema, images, value ranges, "
                        "NaN/inf; one line per problem, exit status 1 if any")
     p.add_argument("path", help="builder dir, dataset dir, name under --data-dir, or a folder of data sets "
-                                "('PATH@SPEC' names the standardize function)")
+                                "('PATH@SPEC' names the dataset spec)")
     p.add_argument("--data-dir", default=None, help="TFDS data dir to look names up in")
     p.add_argument("--split", action="append", help="split to check (repeatable; default: every split)")
     p.add_argument("--episodes", type=int, default=0, help="episodes per split parsed and value-checked "

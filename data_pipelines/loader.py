@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import copy
 import json
+import logging
 import math
 import os
 import queue
@@ -55,6 +56,7 @@ from data_pipelines.pool import WindowPool
 from data_pipelines.windows import WindowSpec, action_chunks, frame_indices, window_instructions
 
 STATE_FORMAT = "seer-jax/loader-state/1"
+log = logging.getLogger(__name__)
 ASSEMBLY = ("auto", "processes", "threads")
 
 
@@ -427,16 +429,19 @@ def needs_stats(config, num_sources: int) -> bool:
 
 def load_stats(source, split: str, required: bool, progress: bool = True) -> dict | None:
     """The stats of `split` of a TFDS source's dataset, from beside the data (or the cache); computed and
-    saved when missing and `required`."""
+    saved when missing, or when the file was computed with another version of the spec, and `required`."""
     from data_pipelines.source_tfds import TfdsSource
 
-    path = stats_lib.find(source.builder_dir, source.spec.name, split)
-    if path:
-        return stats_lib.load(path)
+    found = stats_lib.find(source.builder_dir, source.spec.name, split)
+    for path in found:
+        stats = stats_lib.load(path)
+        if stats_lib.same_spec(stats, source.spec):
+            return stats
     if not required:
         return None
-    raw = TfdsSource(f"{source.builder_dir}@{source.spec.name}", split=split, images=False,
-                     skip_bad=source.skip_bad)
+    if found:
+        log.warning("%s was computed with another version of spec %r: computing it again", found[0], source.spec.name)
+    raw = TfdsSource(source.builder_dir, split=split, images=False, skip_bad=source.skip_bad, spec=source.spec)
     stats = stats_lib.compute(raw, progress=progress)
     stats_lib.save(stats, stats_lib.default_path(source.builder_dir, source.spec.name, split))
     return stats
@@ -480,7 +485,7 @@ def make_iterator(config, split: str = "train", batch_size: int | None = None, p
 
 def from_directory(path: str, config, data_dir: str | None = None, **kwargs) -> SeerIterator:
     """`make_iterator` on one dataset: a builder directory, a dataset directory or a name under data_dir
-    ("...@spec" picks the standardize function)."""
+    ("...@spec" picks the dataset spec)."""
     from dataclasses import replace
 
     data = replace(config.data, datasets=(path,), weights=(), mixture=None, data_dir=data_dir or config.data.data_dir)

@@ -1,11 +1,12 @@
 """Where a data set entry points, found with file-system calls only (no TensorFlow, so a CLI checks early).
 
 An entry of `data.datasets` is a builder directory (holding `dataset_info.json`), a dataset directory (its
-version folders; the newest is used) or a builder name under `data.data_dir`; "ENTRY@SPEC" names the
-standardize function. A TFDS data dir (what `seer-jax data build-sim --out` writes: dataset directories
-side by side) holding one data set stands for it; holding several, the error names them. Local paths come
-back absolute, so TFDS never joins a relative path onto itself; remote ones ("gs://...") come back as given.
-`exists` and `glob` default to the local file system; `data_pipelines.source_tfds` passes `tf.io.gfile`'s.
+version folders; the newest is used) or a builder name under `data.data_dir`; "ENTRY@SPEC" names the dataset
+spec: a shipped one by name, or a .toml spec file (made absolute like the entry). A TFDS data dir (what
+`seer-jax data build-sim --out` writes: dataset directories side by side) holding one data set stands for
+it; holding several, the error names them. Local paths come back absolute, so TFDS never joins a relative
+path onto itself; remote ones ("gs://...") come back as given. `exists` and `glob` default to the local file
+system; `data_pipelines.source_tfds` passes `tf.io.gfile`'s.
 """
 
 from __future__ import annotations
@@ -67,11 +68,25 @@ def resolve_entry(entry: str, data_dir: str | None = None, exists=os.path.exists
                             f"{INFO}, a dataset directory with version folders, or a name under data_dir")
 
 
+def absolute_spec(spec: str) -> str:
+    """A spec named after '@': a shipped name as given, a .toml file as its absolute path (FileNotFoundError
+    if absent)."""
+    if not spec.endswith(".toml"):
+        return spec
+    path = _absolute(spec)
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"spec file {spec!r} not found (looked for {path})")
+    return path
+
+
 def absolute_entry(entry: str, data_dir: str | None = None) -> str:
-    """A data set entry rewritten as its absolute builder directory ("...@SPEC" kept); raises as `resolve_entry`.
-    Remote entries (a remote path, or a name under a remote data_dir) are returned unchanged: read, they are checked."""
-    path = entry.partition("@")[0]
+    """A data set entry rewritten as its absolute builder directory, a spec file after "@" as its absolute
+    path; raises as `resolve_entry`. Remote entries (a remote path, or a name under a remote data_dir) keep
+    their path unchanged: read, they are checked."""
+    path, _, spec = entry.partition("@")
+    spec = absolute_spec(spec) if spec else None
     if is_remote(path) or (data_dir and is_remote(data_dir) and not os.path.exists(os.path.expanduser(path))):
-        return entry
-    builder, spec = resolve_entry(entry, data_dir)
+        builder = path
+    else:
+        builder = resolve_entry(path, data_dir)[0]
     return f"{builder}@{spec}" if spec else builder

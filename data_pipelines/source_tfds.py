@@ -1,14 +1,15 @@
 """Reading RLDS episodes from a TFDS dataset on tf.data, in any order, with images decoded in parallel.
 
 A dataset entry is a builder directory (holding `dataset_info.json`), a dataset directory (its newest
-version is used), or a builder name looked up under `data_dir`; "ENTRY@SPEC" names the standardize
-function. The split may be sliced as TFDS allows ("train[:95%]"). Episodes are addressed by their
-position in the split: `EpisodeIndex` finds every record's byte range by walking the TFRecord headers, so
-`TfdsSource.read(positions)` reads episodes in exactly the order given (a seeded permutation, a resumed
-run's remainder) with `FixedLengthRecordDataset`, parses them with the dataset's own FeaturesDict, drops
-filtered episodes before decoding, and decodes and resizes (CLIP-style) the two views it needs with
-`num_workers` parallel calls, order preserved. The random shift's edge padding happens later, once, when a
-trajectory enters a window pool (in TensorFlow it cost this stage 13 % more CPU: docs/data.md).
+version is used), or a builder name looked up under `data_dir`; "ENTRY@SPEC" names the dataset spec (a
+shipped name or a .toml file; `spec` passes one already resolved). The split may be sliced as TFDS allows
+("train[:95%]"). Episodes are addressed by their position in the split: `EpisodeIndex` finds every record's
+byte range by walking the TFRecord headers, so `TfdsSource.read(positions)` reads episodes in exactly the
+order given (a seeded permutation, a resumed run's remainder) with `FixedLengthRecordDataset`, parses them
+with the dataset's own FeaturesDict, drops filtered episodes before decoding, and decodes and resizes
+(CLIP-style) the two views it needs with `num_workers` parallel calls, order preserved. The random shift's
+edge padding happens later, once, when a trajectory enters a window pool (in TensorFlow it cost this stage
+13 % more CPU: docs/data.md).
 
 Bad input: every record is read with its CRC and checked (`data_pipelines.tfrecord`); a CRC mismatch, a
 failed decode or a failed parse stops the stream at that episode, which is then re-read eagerly to name
@@ -164,6 +165,24 @@ def episode_label(split: str, pos: int, arrays: dict | None = None) -> str:
     return text
 
 
+def raw_episodes(builder_dir: str, split: str, count: int | None) -> Iterator[tuple[str, dict]]:
+    """(label, flat numpy arrays) of the first `count` episodes of `split` (all: None), parsed with the data set's
+    FeaturesDict and read with no spec (images left encoded): for tools that look at a data set before it
+    has a spec (`data_pipelines.propose_spec`). Empty episodes are left out."""
+    builder = tfds.builder_from_directory(builder_dir)
+    features = builder.info.features
+    index = EpisodeIndex(builder, split, builder.info.name)
+    decoders = _skip_decoders(features)
+    for pos in range(len(index) if count is None else min(count, len(index))):
+        ex = features.deserialize_example(tf.constant(index.read_bytes(pos)), decoders=decoders)
+        steps = list(ex["steps"].batch(1 << 30).as_numpy_iterator())
+        if not steps:
+            continue
+        arrays = _flatten({"steps": steps[0], **{k: tf.nest.map_structure(lambda v: v.numpy(), v)
+                                                 for k, v in ex.items() if k != "steps"}})
+        yield episode_label(split, pos, arrays), arrays
+
+
 def to_trajectory(dataset: str, spec, label: str, arrays: dict) -> Trajectory:
     """A parsed episode's flat arrays (views under IMG + "primary" / "wrist") -> a validated Trajectory."""
     primary = arrays.pop(IMG + "primary")
@@ -181,12 +200,13 @@ class TfdsSource:
 
     def __init__(self, entry: str, data_dir: str | None = None, split: str = "train", image_size: int = 224,
                  num_workers: int | None = None, num_parallel_reads: int = 8,
-                 skip_bad: bool = False, process_index: int = 0, process_count: int = 1, images: bool = True):
+                 skip_bad: bool = False, process_index: int = 0, process_count: int = 1, images: bool = True,
+                 spec: std.DatasetSpec | None = None):
         self.builder_dir, override = resolve_builder_dir(entry, data_dir)
         self.builder = tfds.builder_from_directory(self.builder_dir)
         self.features = self.builder.info.features
         self.name = self.builder.info.name
-        self.spec = std.resolve(self.name, self.features, override)
+        self.spec = spec or std.resolve(self.name, self.features, override)
         std.check_features(self.spec, self.features, self.name)
         self.split, self.image_size = split, image_size
         self.skip_bad, self.images = skip_bad, images

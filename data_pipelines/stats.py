@@ -4,7 +4,8 @@ One pass over the split without decoding images. Mean, std, min and max are exac
 q01/q99 are exact up to `max_samples` transitions and otherwise come from a seeded uniform sample of that
 many transitions. The JSON also holds the episode and transition counts (mixture weights use them), the
 filtered/skipped counts, and the standardize metadata (arm scaling, the dataset's gripper meaning), so
-the dict saved in a checkpoint is enough for a policy to map its outputs back to robot commands.
+the dict saved in a checkpoint is enough for a policy to map its outputs back to robot commands; a file
+computed with another version of the spec is computed again when the loader next needs it (`same_spec`).
 It is written beside the data (`<builder_dir>/seer_stats_<spec>_<split>.json`) or, where that directory
 cannot be written, under ~/.cache/seer_jax/stats/.
 """
@@ -95,6 +96,11 @@ def compute(source, max_samples: int = 2_000_000, seed: int = 0, progress: bool 
     return out
 
 
+def same_spec(stats: dict, spec) -> bool:
+    """Whether `stats` were computed with `spec` as it reads now (the normalized spec saved in them)."""
+    return json.loads(json.dumps(stats.get("spec", {}).get("spec"))) == json.loads(json.dumps(spec.fields))
+
+
 def _split_tag(split: str) -> str:
     return re.sub(r"[^A-Za-z0-9]+", "-", split).strip("-")
 
@@ -108,12 +114,11 @@ def default_path(builder_dir: str, spec: str, split: str) -> str:
     return os.path.join(os.path.expanduser("~/.cache/seer_jax/stats"), f"{digest}_{name}")
 
 
-def find(builder_dir: str, spec: str, split: str) -> str | None:
-    for path in (os.path.join(builder_dir, f"seer_stats_{spec}_{_split_tag(split)}.json"),
-                 default_path(builder_dir, spec, split)):
-        if os.path.exists(path):
-            return path
-    return None
+def find(builder_dir: str, spec: str, split: str) -> list[str]:
+    """The stats files of (data set, spec name, split) that exist: beside the data, then in the user cache."""
+    paths = dict.fromkeys([os.path.join(builder_dir, f"seer_stats_{spec}_{_split_tag(split)}.json"),
+                           default_path(builder_dir, spec, split)])
+    return [p for p in paths if os.path.exists(p)]
 
 
 def save(stats: dict, path: str) -> str:

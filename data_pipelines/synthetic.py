@@ -1,6 +1,6 @@
 """Synthetic RLDS data in the playtable schema, for benchmarks and tests (`seer-jax bench data`).
 
-`playtable_features` is the schema our MJX playtable writes (and the `sim` standardize function reads):
+`playtable_features` is the schema our MJX playtable writes (and the shipped `sim` spec reads):
   steps/observation/rgb_static, rgb_gripper  Image (S, S, 3) uint8, JPEG
   steps/observation/robot_obs                float32 (7,): EEF xyz, Euler xyz, gripper (+1 open, -1 closed)
   steps/observation/scene_obs                float32 (N,)

@@ -53,8 +53,9 @@ class Report:
 
 
 def find_builder_dirs(entry: str, data_dir: str | None = None) -> list[tuple[str, str | None]]:
-    """(builder directory, standardize name or None) of `entry` ("DIR[@SPEC]", as `data_pipelines.paths`
-    resolves it), or of every builder directory (version folder) up to three levels below DIR."""
+    """(builder directory, dataset spec (name or .toml path) or None) of `entry` ("DIR[@SPEC]", as
+    `data_pipelines.paths` resolves it), or of every builder directory (version folder) up to three levels
+    below DIR."""
     path = entry.partition("@")[0]
     fs = {}
     if paths.is_remote(path) or (data_dir and paths.is_remote(data_dir)):
@@ -189,7 +190,7 @@ def verify_builder(builder_dir: str, spec_name: str | None = None, splits: list[
         spec = std.resolve(name, features, spec_name)
         std.check_features(spec, features, name)
         report.standardize = spec.name
-    except (DataError, KeyError) as e:
+    except (DataError, KeyError, std.SpecError) as e:  # the data against the spec, an unknown or a bad spec
         report.problems.append(str(e.args[0]) if isinstance(e, KeyError) else str(e))
         spec = None
     checker = _Episodes(name, features, spec)

@@ -63,14 +63,9 @@ def normalizer_from_stats(norm_stats: Mapping | None, dataset: str | None = None
         if dataset is not None:
             raise ValueError(f"dataset {dataset!r} was asked for, but there are no normalisation stats")
         return Normalizer("none", (1.0,) * 6)
-    if "datasets" in norm_stats:
-        entries = list(norm_stats["datasets"])
-        names = [e.get("name") for e in entries]
-        if dataset is None and len(entries) != 1:
-            raise ValueError(f"the normalisation stats describe the datasets {names}; choose one (dataset=...)")
-        if dataset is not None and dataset not in names:
-            raise ValueError(f"dataset {dataset!r} is not in the normalisation stats; they describe {names}")
-        norm_stats = entries[0 if dataset is None else names.index(dataset)].get("normalization") or {}
+    entry = dataset_entry(norm_stats, dataset)
+    if entry is not None:
+        norm_stats = entry.get("normalization") or {}
     elif dataset is not None:
         raise ValueError(f"dataset {dataset!r} was asked for, but the stats describe a single normaliser")
     missing = [k for k in ("mode", "fixed_scale") if k not in norm_stats]
@@ -78,6 +73,21 @@ def normalizer_from_stats(norm_stats: Mapping | None, dataset: str | None = None
         raise ValueError(f"norm_stats lacks {missing}; expected data_pipelines Normalizer.metadata() "
                          f"(mode, fixed_scale, action_stats), got keys {sorted(norm_stats)}")
     return Normalizer(norm_stats["mode"], tuple(norm_stats["fixed_scale"]), norm_stats.get("action_stats") or None)
+
+
+def dataset_entry(norm_stats: Mapping | None, dataset: str | None = None) -> Mapping | None:
+    """The data loader's metadata entry of `dataset` (the only one when None) in a checkpoint's `norm_stats`:
+    its name, normaliser, stats and dataset spec ("spec"). None when the stats are a bare `Normalizer.metadata()`
+    dict or absent."""
+    if norm_stats is None or "datasets" not in norm_stats:
+        return None
+    entries = list(norm_stats["datasets"])
+    names = [e.get("name") for e in entries]
+    if dataset is None and len(entries) != 1:
+        raise ValueError(f"the normalisation stats describe the datasets {names}; choose one (dataset=...)")
+    if dataset is not None and dataset not in names:
+        raise ValueError(f"dataset {dataset!r} is not in the normalisation stats; they describe {names}")
+    return entries[0 if dataset is None else names.index(dataset)]
 
 
 def norm_arrays(norm_stats: Mapping | None, dataset: str | None = None) -> dict[str, np.ndarray]:

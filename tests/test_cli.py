@@ -188,6 +188,7 @@ TRAIN = ["train", "--preset", "tiny", "--out", "r"]
     (TRAIN + ["--data", "synthetic", "--preset", "no_such"], "seer-jax train: unknown preset"),
     (["data", "stats", "nowhere"], "seer-jax data stats: dataset 'nowhere' not found"),
     (["data", "inspect", "nowhere"], "seer-jax data inspect: dataset 'nowhere' not found"),
+    (["data", "stats", "nowhere@my_robot.toml"], "seer-jax data stats: spec file 'my_robot.toml' not found"),
     (["data", "precompute-features", "--preset", "tiny", "--data", "nowhere", "--out", "f"],
      "seer-jax data precompute-features: dataset 'nowhere' not found"),
     (["info", "--checkpoint", "nowhere"], "seer-jax info: checkpoint directory"),

@@ -1,15 +1,17 @@
-"""What a standardize function is: a `DatasetSpec` that turns one raw RLDS episode into the frame schema.
+"""What a dataset spec is at run time: a `DatasetSpec` that turns one raw RLDS episode into the frame schema.
 
-A spec names the two image keys it reads (decoded and resized by the reader before standardization), the
+Specs are written as TOML (`spec_file`, the format; `declarative`, how one becomes a `DatasetSpec`). A
+spec names the two image keys it reads (decoded and resized by the reader before standardization), the
 feature keys it needs (checked against the dataset's FeaturesDict when the dataset is opened, so a missing
 key or a wrong shape stops before any reading), an optional episode filter (applied before images are
 decoded; filtered episodes are counted and reported), the arm scaling of the reference's "fixed"
-normalization, and the dataset's gripper meaning (saved with the stats, so a policy can map its {0, 1}
-gripper target back to the robot's command).
+normalization, and the dataset's gripper meaning. `metadata()` (saved with the stats, and so in
+checkpoints and exports) holds the whole normalized spec, so a policy knows the units it was trained in.
 """
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -74,13 +76,13 @@ class DatasetSpec:
     builder_names: tuple[str, ...]  # builder names (or prefixes ending in "*") this spec applies to
     primary: str  # image feature key, e.g. "steps/observation/exterior_image_1_left"
     wrist: str | None
-    required: dict[str, tuple | str]  # feature key -> numeric per-step shape, or "text"
+    required: dict[str, list]  # feature key -> what the spec's fields need of it (`declarative.Need`)
     standardize: Callable[[RawEpisode], Standardized]
     fixed_scale: tuple[float, ...]  # 6 arm multipliers of the "fixed" normalization
-    gripper: dict  # the dataset's gripper meaning: source, open_value, close_value, note
+    gripper: dict  # the dataset's gripper command: source key, type, open_value, close_value
     keep: Callable | None = None  # tf function (episode dict of tensors) -> tf.bool
     keep_reason: str = ""  # why episodes are dropped, for the report ("not a success episode")
-    conventions: dict = field(default_factory=dict)  # free-form notes written into stats/docs
+    fields: dict = field(default_factory=dict)  # the normalized spec (`spec_file.normalize`)
 
     def matches_name(self, builder_name: str) -> bool:
         for n in self.builder_names:
@@ -89,37 +91,7 @@ class DatasetSpec:
         return False
 
     def metadata(self) -> dict:
-        """JSON-able description saved with the stats and in checkpoints."""
+        """JSON-able description saved with the stats and in checkpoints; "spec" is the whole normalized spec."""
         return {"standardize": self.name, "fixed_scale": list(self.fixed_scale), "gripper": dict(self.gripper),
-                "primary": self.primary, "wrist": self.wrist, "conventions": dict(self.conventions),
+                "primary": self.primary, "wrist": self.wrist, "spec": copy.deepcopy(self.fields),
                 "internal_gripper": "action[..., 6] in [-1, 1], +1 = open; batch target = 1 if > 0 (open)"}
-
-
-def previous_command_state(command: np.ndarray) -> np.ndarray:
-    """Gripper open state from commands: the previous step's command, step 0 its own (sign, +1 open)."""
-    c = np.where(np.asarray(command, np.float64) > 0, 1.0, -1.0)
-    return np.concatenate([c[:1], c[:-1]]).astype(np.float32)
-
-
-def relative_to_absolute_gripper(rel: np.ndarray, threshold: float = 0.1) -> np.ndarray:
-    """Relative gripper commands (+1 close, -1 open, 0 keep) -> absolute open state (+1 open, -1 closed).
-
-    Before the first non-zero command the gripper is taken to be in the state opposite to that command
-    (open if the first command closes); with no command at all it is open.
-    """
-    rel = np.asarray(rel, np.float64).reshape(-1)
-    out = np.empty(rel.shape, np.float32)
-    nz = np.flatnonzero(np.abs(rel) > threshold)
-    current = 1.0 if len(nz) == 0 or rel[nz[0]] > 0 else -1.0
-    for i, r in enumerate(rel):
-        if r > threshold:
-            current = -1.0
-        elif r < -threshold:
-            current = 1.0
-        out[i] = current
-    return out
-
-
-def binary_open(values: np.ndarray, open_below: float) -> np.ndarray:
-    """+1 where values < open_below (open), else -1."""
-    return np.where(np.asarray(values).reshape(-1) < open_below, 1.0, -1.0).astype(np.float32)

@@ -35,7 +35,7 @@ def run(args: argparse.Namespace) -> int:
         raise SystemExit(f"seer-jax serve: {e}")
     m = export.manifest
     extra = {"config_name": m["config_name"], "source": m["source"], "versions": m["versions"],
-             "param_dtype": m["param_dtype"]}
+             "param_dtype": m["param_dtype"], "dataset_spec": export.dataset_spec}
     limit = int(args.max_message_mb * (1 << 20)) if args.max_message_mb else None
     server = PolicyServer(lambda: export.policy(1), args.host, args.port, max_message_bytes=limit,
                           extra_metadata=extra)

@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from seer_jax.config import from_dict
-from seer_jax.policy import InstructionEncoder, Policy, init_cache, norm_arrays
+from seer_jax.policy import InstructionEncoder, Policy, dataset_entry, init_cache, norm_arrays
 
 FORMAT = "seer-jax-export/1"
 
@@ -81,6 +81,13 @@ class Export:
         self._tokenizer = tokenizer
         encode = self._encode if (tokenizer is not None or "tokenizer" in m["files"]) else None
         self.instructions = InstructionEncoder(encode, table)
+
+    @property
+    def dataset_spec(self) -> dict | None:
+        """The dataset spec the policy's actions are in (`DatasetSpec.metadata()`: units, gripper meaning, the
+        whole normalized spec), or None when the export's stats do not record one."""
+        entry = dataset_entry(self.norm_stats, self.manifest["norm_dataset"])
+        return None if entry is None else entry.get("spec")
 
     @property
     def batch_sizes(self) -> list[int]:

@@ -50,9 +50,10 @@ def split_data_args(tokens: list[str], command: str) -> tuple[list[str], list[st
 
 
 def absolute_paths(cfg, command: str):
-    """`cfg` with its local data sets, data_dir, features_dir and init_from made absolute; a data set that is not
-    there stops with one line (a remote path is checked when read)."""
-    from data_pipelines.paths import absolute_entry, is_remote
+    """`cfg` with its local data sets (and spec files), data_dir, features_dir and init_from made absolute; a data
+    set or spec file that is not there, or a bad spec, stops with one line (a remote path is checked when read)."""
+    from data_pipelines.paths import is_remote
+    from data_pipelines.standardize import SpecError, checked_entry
 
     def local(path):
         return path if path is None or is_remote(path) else os.path.abspath(os.path.expanduser(path))
@@ -62,9 +63,9 @@ def absolute_paths(cfg, command: str):
     datasets = d.datasets
     if tuple(datasets) != ("synthetic",):
         try:
-            datasets = tuple(absolute_entry(e, data_dir) for e in datasets)
-        except FileNotFoundError as e:
-            raise SystemExit(f"seer-jax {command}: {e}") from None
+            datasets = tuple(checked_entry(e, data_dir) for e in datasets)
+        except (FileNotFoundError, KeyError, SpecError) as e:
+            raise SystemExit(f"seer-jax {command}: {e.args[0] if isinstance(e, KeyError) else e}") from None
     data = dataclasses.replace(d, datasets=datasets, data_dir=data_dir, features_dir=local(d.features_dir))
     train = dataclasses.replace(cfg.train, init_from=local(cfg.train.init_from))
     return dataclasses.replace(cfg, data=data, train=train)

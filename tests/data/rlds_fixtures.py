@@ -1,5 +1,6 @@
 """Tiny datasets in the real schemas, written by the tests: DROID 1.0.1 (its exact FeaturesDict), bridge-,
-fractal- and taco-like OXE sets, and LIBERO HDF5 / CALVIN npz trees in their real layouts.
+fractal- and taco-like OXE sets, LIBERO HDF5 / CALVIN npz trees in their real layouts, and a set in a schema
+none of our shipped specs reads (`write_foreign`: docs/data.md's "Your own data set" example).
 
 Values are chosen so a test can recover where a window came from: the primary image of (episode e,
 step t) is the constant colour `colour(e, t)`, and DROID's observed x position is e + t / 1000.
@@ -190,6 +191,61 @@ def taco_episode(e: int, n: int) -> dict:
                               "natural_language_embedding": np.zeros(8, np.float32),
                               "structured_language_instruction": "open_drawer"}} for t in range(n)]
     return {"steps": steps}
+
+
+# ------------------------------------------------------------------------------------------------ foreign
+FOREIGN_RATE_HZ = 10.0
+
+
+def foreign_features(h=24, w=32):
+    """A robot none of the shipped specs knows: one camera, EEF position + (w, x, y, z) quaternion, a 0/1 gripper
+    (0 = open), absolute EEF target actions, the instruction in the episode metadata."""
+    return F.FeaturesDict({
+        "episode_metadata": F.FeaturesDict({"instruction": F.Text(), "operator": F.Text()}),
+        "steps": F.Dataset({
+            "observation": F.FeaturesDict({
+                "front_rgb": F.Image(shape=(h, w, 3), dtype=np.uint8, encoding_format="jpeg"),
+                "eef_position": _t((3,)), "eef_orientation": _t((4,)), "gripper": F.Scalar(dtype=np.float32),
+                "joint_positions": _t((7,))}),
+            "action": F.FeaturesDict({"target_position": _t((3,)), "target_orientation": _t((4,)),
+                                      "gripper": F.Scalar(dtype=np.float32)}),
+            "is_first": F.Scalar(dtype=np.bool_), "is_last": F.Scalar(dtype=np.bool_),
+            "is_terminal": F.Scalar(dtype=np.bool_), "reward": F.Scalar(dtype=np.float32),
+        }),
+    })
+
+
+def foreign_poses(e: int, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """(n + 1, 3) positions and (n + 1, 4) (w, x, y, z) quaternions: the arm's path; the target of step t is
+    pose t + 1 (plus noise in the episode), the observation of step t pose t."""
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(400 + e)
+    t = np.arange(n + 1)[:, None]
+    pos = np.array([0.45, 0.0, 0.25]) + 0.01 * e + t * rng.normal(0, 0.01, 3) + 0.002 * rng.normal(size=(n + 1, 3))
+    euler = np.array([np.pi, 0.0, 0.3 * e]) + t * rng.normal(0, 0.03, 3)
+    xyzw = Rotation.from_euler("xyz", euler).as_quat()
+    return pos, xyzw[:, [3, 0, 1, 2]]
+
+
+def foreign_episode(e: int, n: int, h=24, w=32) -> dict:
+    rng = np.random.default_rng(500 + e)
+    pos, quat = foreign_poses(e, n)
+    target_pos = pos[1:] + rng.normal(0, 0.001, (n, 3))
+    command = (np.arange(n) >= n // 2).astype(np.float32)  # open (0), then closed (1)
+    observed = np.concatenate([[0.0], command[:-1]]).astype(np.float32)
+    steps = [{"observation": {"front_rgb": encode_jpeg(frame(e, t, h, w)), "eef_position": pos[t].astype(np.float32),
+                              "eef_orientation": quat[t].astype(np.float32), "gripper": observed[t],
+                              "joint_positions": rng.normal(0, 1, 7).astype(np.float32)},
+              "action": {"target_position": target_pos[t].astype(np.float32),
+                         "target_orientation": quat[t + 1].astype(np.float32), "gripper": command[t]},
+              "is_first": t == 0, "is_last": t == n - 1, "is_terminal": t == n - 1, "reward": float(t == n - 1)}
+             for t in range(n)]
+    return {"steps": steps, "episode_metadata": {"instruction": f"put block {e} in the bowl", "operator": "ana"}}
+
+
+def write_foreign(root: str, lengths=(12, 10, 14, 11), name: str = "my_robot") -> str:
+    return write_rlds(root, name, foreign_features(), [foreign_episode(e, n) for e, n in enumerate(lengths)])
 
 
 # ------------------------------------------------------------------------------------------------ LIBERO

@@ -87,8 +87,9 @@ def test_wrong_shape_and_missing_key_stop_at_open(tmp_path):
                      "action": np.zeros(7, np.float32), "language_instruction": "",
                      "is_first": True, "is_last": True, "is_terminal": True}]}
     path = write_rlds(tmp_path, "playtable_six", features, [ep])
-    with pytest.raises(DataError, match=r"dataset 'playtable_six' key steps/observation/robot_obs: has shape/dtype "
-                                        r"\(6,\); standardize function 'sim' expects a numeric \(7,\)"):
+    with pytest.raises(DataError, match=r"dataset 'playtable_six' key steps/observation/robot_obs: has per-step "
+                                        r"shape \(6,\) \(6 values\); spec 'sim' reads index 6 of it as "
+                                        r"state.gripper.key, so it needs at least 7"):
         TfdsSource(path, image_size=16)
 
 

@@ -142,7 +142,8 @@ def test_verify_passes_a_good_set_and_names_every_problem(clean, copy_of, tmp_pa
     assert len(problems) == 4
     expected = [rf"episode 3 .* key record: {re.escape(path)}: record at byte {off}: the data's CRC does not match",
                 r"episode 0 .* key steps/observation/scene_obs: 8 non-finite value\(s\), the first nan at step 3",
-                r"episode 1 .* key action: gripper action 3.0 at step 2 is outside \[-1, 1\]",
+                r"episode 1 .* key steps/action\[6\]: action.gripper value 3 at step 2 lies outside the declared "
+                r"range \(open = 1, closed = -1\)",
                 r"episode 2 .* key steps/observation/rgb_static\[step 1\]: decodes to shape \(20, 16, 3\), "
                 r"features.json says \(16, 16, 3\)"]
     for pattern in expected:

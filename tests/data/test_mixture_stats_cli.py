@@ -49,7 +49,7 @@ def test_mixture_samples_by_size_times_weight(two_sets, tiny):
     meta = it.metadata["datasets"]
     assert [d["probability"] for d in meta] == pytest.approx([0.4, 0.6])
     assert meta[0]["stats"]["num_transitions"] == 40  # computed on first use and saved beside the data
-    assert stats_lib.find(a, "sim", "train") is not None
+    assert stats_lib.find(a, "sim", "train")
     it.close()
 
 

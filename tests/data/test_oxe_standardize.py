@@ -64,7 +64,7 @@ def test_unknown_layout_and_spec_mismatch_stop_at_open(tmp_path):
     with pytest.raises(DataError, match=r"dataset 'my_robot' key steps/observation/cartesian_position: missing "
                                         r"from the FeaturesDict"):
         TfdsSource(path + "@droid", image_size=16)
-    with pytest.raises(KeyError, match="unknown standardize function 'nope'"):
+    with pytest.raises(KeyError, match="unknown dataset spec 'nope'"):
         TfdsSource(path + "@nope", image_size=16)
 
 
