@@ -109,10 +109,9 @@ def _build_sim(args) -> int:
     except ImportError as e:  # imported only here: JAX and MuJoCo, which the other data commands do not need
         raise SystemExit(f"seer-jax data build-sim needs the MJX playtable (the sim extra: pip install "
                          f"'seer-jax[sim]'); import failed: {e}") from None
-    variants = [v.strip() for v in args.variants.split(",") if v.strip()]
     tasks = [t.strip() for t in args.tasks.split(",")] if args.tasks else None
     try:
-        r = build_dataset(os.path.abspath(args.out), variants, args.episodes_per_task, args.play_episodes,
+        r = build_dataset(os.path.abspath(args.out), args.variants, args.episodes_per_task, args.play_episodes,
                           args.image_size, args.seed, num_envs=args.num_envs, play_steps=args.play_steps,
                           tasks=tasks, render_backend=args.render, overwrite=args.overwrite,
                           expert=ExpertConfig(speed=args.expert_speed, noise=args.expert_noise), mode=args.mode,
@@ -148,7 +147,9 @@ PATH@OUT.toml (docs/data.md, 'Your own data set')."""
 def _add_build_sim(sub) -> None:
     p = sub.add_parser("build-sim", help="build MJX playtable demonstrations and play data (RLDS; the sim extra)",
                        description=BUILD_SIM)
-    p.add_argument("--variants", default="A,B,C", help="comma-separated scene variants (A-D; default A,B,C)")
+    p.add_argument("--variants", default="A,B,C",
+                   help="comma-separated scene variants: A-D, and random layouts R<seed> or ranges such as "
+                        "R0-R7 (more layout variety; docs/playtable.md); default A,B,C")
     p.add_argument("--episodes-per-task", type=int, default=10, help="demonstrations per task and variant")
     p.add_argument("--play-episodes", type=int, default=0, help="language-free play episodes (default 0: none)")
     p.add_argument("--play-steps", type=int, default=240, help="steps of each play episode")

@@ -7,7 +7,7 @@ random start poses, cut into hindsight-labelled windows, one episode each; `seer
 `playtable_play` (`--play-episodes` language-free episodes of random valid task sequences and random
 motion, `--play-steps` long). Tasks that need a block in hand (place, stack) first run an unrecorded lift.
 Failed demonstrations are not written; their count is reported. The step schema is what
-`data_pipelines.standardize.sim` reads (see docs/playtable.md). The command's parser lives in
+`data_pipelines/standardize/specs/sim.toml` reads (see docs/playtable.md). The command's parser lives in
 `data_pipelines.cli`, so its `--help` imports neither JAX nor MuJoCo.
 """
 
@@ -30,7 +30,7 @@ from seer_jax.envs.env import SCENE_OBS_DIM, get_env
 from seer_jax.envs.experts import ExpertConfig, get_expert
 from seer_jax.envs.render import make_renderer, select_backend
 from seer_jax.envs.rollout import Recording, observe_symbolic, random_valid_task, run_subtasks
-from seer_jax.envs.scene import VARIANTS
+from seer_jax.envs.scene import expand_variants
 from seer_jax.envs.tasks import TASKS, instruction, task_id
 
 MODES = ("demos", "chained", "both")
@@ -255,10 +255,7 @@ def build_dataset(out_dir: str | os.PathLike, variants=("A", "B", "C"), episodes
     """
     from data_pipelines.writer import write_rlds
 
-    variants = list(variants)
-    for v in variants:
-        if v not in VARIANTS:
-            raise ValueError(f"unknown variant {v!r}; expected some of {sorted(VARIANTS)}")
+    variants = expand_variants(variants if isinstance(variants, str) else ",".join(variants))
     tasks = list(tasks or TASKS)
     for t in tasks:
         task_id(t)

@@ -93,10 +93,60 @@ VARIANTS: dict[str, Variant] = {
 HIDDEN = np.array([0.0, 0.0, -2.0])
 
 
+# Randomised layouts ("R0", "R1", ...: `random_variant`), for training data with more layout variety than A-C.
+# Each draws the furniture from these ranges, which hold A-D's values, and four uniform colours.
+RANDOM_PREFIX = "R"
+RANDOM_CABINET_X = (-0.12, 0.12)
+RANDOM_DRAWER_DX = (-0.12, 0.12)  # the drawer stays inside the cabinet (CAB_HALF_W - DRAWER_HALF_W = 0.16)
+RANDOM_BUTTON_ABS_X = (0.34, 0.42)  # on the desk beside the blocks' slots, one on each side
+RANDOM_SWITCH_ABS_X = (0.36, 0.42)  # the knob travels SWITCH_RANGE toward +x, within the workspace
+RANDOM_Y = (-0.05, 0.07)
+RANDOM_RGB = (0.1, 0.95)
+
+
+def random_variant(seed: int) -> Variant:
+    """Layout `R<seed>`: cabinet and drawer positions, the button's side (the switch takes the other) and
+    both positions, and the desk, cabinet, handle and floor colours, drawn from the RANDOM_* ranges."""
+    if seed < 0:
+        raise ValueError(f"a random layout's seed must be >= 0, got {seed}")
+    rng = np.random.default_rng([0x5EE5, seed])
+    u = lambda lo_hi: float(rng.uniform(*lo_hi))
+    rgb = lambda: tuple(float(c) for c in rng.uniform(*RANDOM_RGB, size=3))
+    side = 1.0 if rng.random() < 0.5 else -1.0
+    return Variant(f"{RANDOM_PREFIX}{seed}", rgb(), rgb(), rgb(), rgb(), cabinet_x=u(RANDOM_CABINET_X),
+                   drawer_dx=u(RANDOM_DRAWER_DX), button_xy=(side * u(RANDOM_BUTTON_ABS_X), u(RANDOM_Y)),
+                   switch_xy=(-side * u(RANDOM_SWITCH_ABS_X), u(RANDOM_Y)))
+
+
 def get_variant(name: str) -> Variant:
-    if name not in VARIANTS:
-        raise ValueError(f"unknown playtable variant {name!r}; expected one of {sorted(VARIANTS)}")
-    return VARIANTS[name]
+    """A named variant (A-D) or a random layout `R<seed>`."""
+    if name in VARIANTS:
+        return VARIANTS[name]
+    seed = name[len(RANDOM_PREFIX):]
+    if name.startswith(RANDOM_PREFIX) and seed.isdigit():
+        return random_variant(int(seed))
+    raise ValueError(f"unknown playtable variant {name!r}; expected one of {sorted(VARIANTS)} or a random layout "
+                     f"{RANDOM_PREFIX}<seed> (R0, R1, ...)")
+
+
+def expand_variants(spec: str) -> list[str]:
+    """Comma-separated variant names, where `R<a>-R<b>` stands for the random layouts R<a> .. R<b>; each
+    name is checked (`get_variant`)."""
+    names = []
+    for part in (p.strip() for p in spec.split(",")):
+        lo, dash, hi = part.partition("-")
+        if dash:
+            a, b = (x[len(RANDOM_PREFIX):] for x in (lo, hi))
+            if not (lo.startswith(RANDOM_PREFIX) and hi.startswith(RANDOM_PREFIX) and a.isdigit() and b.isdigit()
+                    and int(a) <= int(b)):
+                raise ValueError(f"variant range {part!r} must look like R0-R7")
+            names += [f"{RANDOM_PREFIX}{i}" for i in range(int(a), int(b) + 1)]
+        elif part:
+            get_variant(part)
+            names.append(part)
+    if not names:
+        raise ValueError(f"no variants in {spec!r}")
+    return list(dict.fromkeys(names))
 
 
 def _f(*xs) -> str:

@@ -13,7 +13,6 @@ import argparse
 import json
 from pathlib import Path
 
-VARIANTS = ("A", "B", "C", "D")
 BUILTIN_IMAGE_SIZE = 128  # built-in policies read no images; this is only the GIFs' size
 
 
@@ -103,10 +102,12 @@ def sim_settings(args: argparse.Namespace) -> dict:
         tasks = None
         source["tasks"] = f"all 33 ({data['unknown']}; pass --tasks)" if data is not None else "all 33"
     if args.variants is not None:
-        variants = _split(args.variants)
-        bad = [v for v in variants if v not in VARIANTS]
-        if bad or not variants:
-            raise SystemExit(f"seer-jax eval sim: --variants {args.variants!r}: expected some of {', '.join(VARIANTS)}")
+        from seer_jax.envs.scene import expand_variants
+
+        try:
+            variants = expand_variants(args.variants)
+        except ValueError as e:
+            raise SystemExit(f"seer-jax eval sim: --variants {args.variants!r}: {e}") from None
         source["variants"] = "--variants"
     elif data is not None and data["variants"]:
         seen = data["variants"][0]
@@ -179,8 +180,8 @@ def register(subparsers, name: str, help_text: str) -> None:
     who.add_argument("--policy", choices=("expert", "noop"), help="a built-in policy instead of a checkpoint")
     sim.add_argument("--export", action="store_true", help="--checkpoint is an export directory")
     sim.add_argument("--variants", "--variant", dest="variants", metavar="V[,V...]",
-                     help="scene variants to evaluate on, comma-separated (A-D); default D and, with --checkpoint, "
-                          "also the first variant it was trained on")
+                     help="scene variants to evaluate on, comma-separated (A-D, random layouts R<seed>, ranges "
+                          "R0-R7); default D and, with --checkpoint, also the first variant it was trained on")
     sim.add_argument("--chains", type=int, default=1000, help="number of 5-task chains evaluated per variant")
     sim.add_argument("--num-envs", type=int, default=256, help="worlds stepped together")
     sim.add_argument("--max-steps", type=int, default=360, help="control steps allowed per subtask")

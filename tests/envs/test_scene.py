@@ -41,3 +41,37 @@ def test_layout_finds_joints_by_name():
     L = S.Layout.of(m)
     assert len(set(L.gripper_qpos)) == 6 and len(set(L.block_qpos)) == 3
     assert m.jnt_type[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "drawer")] == mujoco.mjtJoint.mjJNT_SLIDE
+
+
+def test_random_layouts_are_seeded_valid_and_cover_the_named_variants():
+    a, b = S.random_variant(3), S.random_variant(3)
+    assert a == b and a.name == "R3" and S.get_variant("R3") == a
+    layouts = [S.random_variant(i) for i in range(200)]
+    assert len({(v.cabinet_x, v.drawer_dx) for v in layouts}) == 200
+    for v in layouts:
+        assert S.RANDOM_CABINET_X[0] <= v.cabinet_x <= S.RANDOM_CABINET_X[1]
+        assert abs(v.drawer_dx) <= S.CAB_HALF_W - S.DRAWER_HALF_W  # the drawer inside the cabinet
+        assert np.sign(v.button_xy[0]) == -np.sign(v.switch_xy[0])  # one on each side
+        assert v.switch_xy[0] + S.SWITCH_RANGE[1] <= S.WORKSPACE_HI[0]  # the knob's travel stays reachable
+    assert {np.sign(v.button_xy[0]) for v in layouts} == {-1.0, 1.0}
+    for v in S.VARIANTS.values():  # the ranges hold A-D's furniture, so D is inside what R layouts vary over
+        assert S.RANDOM_CABINET_X[0] <= v.cabinet_x <= S.RANDOM_CABINET_X[1]
+        assert S.RANDOM_DRAWER_DX[0] <= v.drawer_dx <= S.RANDOM_DRAWER_DX[1]
+        assert S.RANDOM_BUTTON_ABS_X[0] <= abs(v.button_xy[0]) <= S.RANDOM_BUTTON_ABS_X[1]
+        assert S.RANDOM_SWITCH_ABS_X[0] <= abs(v.switch_xy[0]) <= S.RANDOM_SWITCH_ABS_X[1]
+        assert all(S.RANDOM_Y[0] <= xy[1] <= S.RANDOM_Y[1] for xy in (v.button_xy, v.switch_xy))
+
+
+def test_a_random_layout_compiles_like_the_named_ones():
+    m, ref = S.build_model("R5"), S.build_model("A")
+    assert (m.nq, m.nv, m.nu, m.nbody, m.ngeom) == (ref.nq, ref.nv, ref.nu, ref.nbody, ref.ngeom)
+    assert S.Layout.of(m) == S.Layout.of(ref)
+
+
+def test_variant_lists_expand_ranges_and_refuse_bad_names():
+    assert S.expand_variants("A, B,R2-R4,A") == ["A", "B", "R2", "R3", "R4"]
+    for bad, match in (("E", "unknown playtable variant 'E'"), ("R-1", "must look like R0-R7"),
+                       ("R4-R2", "must look like R0-R7"), ("Rx", "unknown playtable variant 'Rx'"),
+                       (",", "no variants")):
+        with pytest.raises(ValueError, match=match):
+            S.expand_variants(bad)

@@ -232,7 +232,7 @@ def test_cli_eval_sim_noop(tmp_path, capsys):
     assert '"avg_len": 0.0' in out and "success at k given k - 1" in out and "variant B: Avg. Len 0.000" in out
     with pytest.raises(SystemExit):
         main(["eval", "sim", "--variant", "A"])  # neither --checkpoint nor --policy
-    with pytest.raises(SystemExit, match="expected some of A, B, C, D"):
+    with pytest.raises(SystemExit, match="unknown playtable variant .E.; expected one of"):
         main(["eval", "sim", "--policy", "noop", "--variants", "A,E"])
 
 
