@@ -187,6 +187,8 @@ class TrainConfig:
     # loaded weights (`init_from`: converted MAE/CLIP or a run of ours) unless `allow_random_frozen`.
     train_encoders: tuple[str, ...] = ()
     allow_random_frozen: bool = False
+    # The trained encoders' learning rate as a fraction of `lr` (their updates scaled, weight decay included).
+    encoder_lr_scale: float = 1.0
     reset_action_token: bool = False
     reset_obs_token: bool = False
     mesh_data: int = -1  # -1: all devices not used by fsdp
@@ -203,6 +205,8 @@ class TrainConfig:
             raise ValueError(f"phase must be 'pretrain' or 'finetune', got {self.phase!r}")
         if self.precision not in ("bf16", "fp32"):
             raise ValueError(f"precision must be 'bf16' or 'fp32', got {self.precision!r}")
+        if self.encoder_lr_scale <= 0:
+            raise ValueError(f"encoder_lr_scale must be > 0, got {self.encoder_lr_scale}")
         unknown = [e for e in self.train_encoders if e not in ENCODERS]
         if unknown:
             raise ValueError(f"train_encoders: unknown module(s) {unknown}; encoders are {', '.join(ENCODERS)}")

@@ -7,6 +7,9 @@ applied to the effective-batch gradient here; `clip_per_microbatch` moves it int
 (`seer_jax.train.step`), which is what the reference does. The frozen encoders are never given to the
 optimizer, so it keeps no state for them.
 
+`train.encoder_lr_scale` scales the updates of the trained encoders (`train.train_encoders`) after AdamW: their
+learning rate (and weight decay) is that fraction of the schedule's.
+
 `train.flat_optimizer` runs the same update over one vector that holds every trainable tensor raveled
 (`optax.flatten`): a few large kernels instead of a few per tensor. Its state is that one vector's, so a
 checkpoint written with it resumes only with it.
@@ -14,9 +17,10 @@ checkpoint written with it resumes only with it.
 
 from __future__ import annotations
 
+import jax
 import optax
 
-from seer_jax.config import TrainConfig
+from seer_jax.config import ENCODERS, TrainConfig
 
 
 def lr_schedule(tcfg: TrainConfig) -> optax.Schedule:
@@ -32,4 +36,12 @@ def make_optimizer(tcfg: TrainConfig) -> optax.GradientTransformation:
                             weight_decay=tcfg.weight_decay)
     if tcfg.grad_clip > 0 and not tcfg.clip_per_microbatch:
         optimizer = optax.chain(optax.clip_by_global_norm(tcfg.grad_clip), optimizer)
-    return optax.flatten(optimizer) if tcfg.flat_optimizer else optimizer
+    optimizer = optax.flatten(optimizer) if tcfg.flat_optimizer else optimizer
+    if tcfg.encoder_lr_scale != 1.0 and tcfg.train_encoders:
+        optimizer = optax.chain(optimizer, optax.masked(optax.scale(tcfg.encoder_lr_scale), _encoder_mask))
+    return optimizer
+
+
+def _encoder_mask(params: dict) -> dict:
+    """True on the leaves of the encoder modules (of the trainable tree: the trained encoders)."""
+    return {k: jax.tree_util.tree_map(lambda _: k in ENCODERS, v) for k, v in params.items()}

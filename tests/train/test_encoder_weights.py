@@ -1,6 +1,8 @@
 """No silent random encoders: which encoders train is a config field, and a frozen encoder must hold loaded
 weights unless the config allows random ones."""
 
+from dataclasses import replace
+
 import jax
 import numpy as np
 import pytest
@@ -54,3 +56,23 @@ def test_train_encoders_are_updated_and_the_rest_is_not(tmp_path, trained):
     for module in ("vision_encoder", "text_encoder", "state_encoder"):
         changed = not np.array_equal(_leaf(got, module), _leaf(init, module))
         assert changed == (module in trained or module == "state_encoder"), module
+
+
+@pytest.mark.parametrize("flat", [False, True])
+def test_encoder_lr_scale_scales_only_the_encoders_updates(flat):
+    from seer_jax.train.optimizer import make_optimizer
+
+    t = override(get_preset("tiny"), ["train.warmup_steps=0", "train.grad_clip=0", f"train.flat_optimizer={flat}",
+                                      "train.train_encoders=vision_encoder,text_encoder"]).train
+    params = {"vision_encoder": {"w": np.ones(3, np.float32)}, "text_encoder": {"w": np.ones(2, np.float32)},
+              "backbone": {"w": np.ones(4, np.float32)}}
+    grads = jax.tree.map(lambda x: 0.5 * x, params)
+    updates = {}
+    for scale in (1.0, 0.1):
+        tx = make_optimizer(replace(t, encoder_lr_scale=scale))
+        updates[scale], _ = tx.update(grads, tx.init(params), params)
+    for module in params:
+        ratio = np.asarray(updates[0.1][module]["w"]) / np.asarray(updates[1.0][module]["w"])
+        np.testing.assert_allclose(ratio, 0.1 if module != "backbone" else 1.0, rtol=1e-5)
+    with pytest.raises(ValueError, match="encoder_lr_scale must be > 0"):
+        replace(t, encoder_lr_scale=0.0)
