@@ -14,10 +14,13 @@ space), the ranges of Octo's example config, applied in that order on [0, 1] pix
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from typing import get_args
 
 import numpy as np
 
-SHIFT_MODES = ("per_frame", "per_window")
+from seer_jax.config import ShiftMode
+
+SHIFT_MODES: tuple[str, ...] = get_args(ShiftMode)
 
 
 def feature_mode_conflict(data_cfg) -> str | None:

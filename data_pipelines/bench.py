@@ -20,8 +20,9 @@ import shutil
 import tempfile
 import time
 from dataclasses import replace
+from typing import get_args
 
-from data_pipelines.loader import ASSEMBLY
+from seer_jax.config import Assembly
 
 DEFAULT_OUT = "experiments/results/data_throughput.json"
 
@@ -162,7 +163,7 @@ def add_arguments(p: argparse.ArgumentParser, with_out: bool = True) -> None:
     p.add_argument("--shuffle-buffer", type=int, default=10_000, help="pool size in frames")
     p.add_argument("--workers", type=int, default=0, help="threads for decoding, and threads or processes for "
                                                           "batching (0 = all cores)")
-    p.add_argument("--assembly", choices=ASSEMBLY, default="auto",
+    p.add_argument("--assembly", choices=get_args(Assembly), default="auto",
                    help="who writes the crops (data.assembly)")
     p.add_argument("--data-dir", default=None, help="generate (or reuse) the set here instead of a temp dir")
     p.add_argument("--keep", action="store_true", help="keep the generated temp set")

@@ -8,6 +8,8 @@ from __future__ import annotations
 import json
 import os
 
+from seer_jax.cli import add_preset_arguments
+
 INSPECT_EPISODES, PROPOSE_EPISODES = 200, 10
 
 
@@ -238,11 +240,9 @@ def register(subparsers, name: str, help_text: str) -> None:
 
     p = sub.add_parser("precompute-features", help="run the frozen MAE encoder over data sets and store the "
                        "features for frozen-feature training (data.features_dir)")
-    p.add_argument("--preset", "--config", dest="preset", required=True, metavar="PRESET",
-                   help="the preset the features are for (its model and train.init_from give the encoder); "
-                        "--config is the older spelling")
-    p.add_argument("overrides", nargs="*", metavar="section.field=value",
-                   help="config overrides (also accepted after --data)")
+    add_preset_arguments(p, "the preset the features are for (its model and train.init_from give the encoder); "
+                            "--config is the older spelling", required=True, older="--config",
+                         overrides_help="config overrides (also accepted after --data)")
     p.add_argument("--data", nargs="+", metavar="DIR", help="data sets (sets data.datasets; default: the config's), "
                    "as for seer-jax train --data")
     p.add_argument("--out", required=True, help="the features directory (train with data.features_dir=OUT)")

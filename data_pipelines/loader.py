@@ -57,7 +57,6 @@ from data_pipelines.windows import WindowSpec, action_chunks, frame_indices, win
 
 STATE_FORMAT = "seer-jax/loader-state/1"
 log = logging.getLogger(__name__)
-ASSEMBLY = ("auto", "processes", "threads")
 
 
 class ImageBuffers:
@@ -126,8 +125,6 @@ class SeerIterator:
         self.augment = aug.AugmentSpec(pads=(d.rgb_pad, d.gripper_pad), shift_mode=d.shift_mode,
                                        crop_scale=d.crop_scale, color_jitter=d.color_jitter, enabled=augment)
         self.features = self._feature_layout(sources, d, augment)
-        if d.assembly not in ASSEMBLY:
-            raise ValueError(f"data.assembly={d.assembly!r} is not one of {ASSEMBLY}")
         processes = d.assembly == "processes" or (d.assembly == "auto" and hasattr(os, "memfd_create"))
         self.num_workers = num_workers or os.cpu_count() or 1
         # Crop processes serve pixel batches; frozen-feature batches have no crops and stay on threads.

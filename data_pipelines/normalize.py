@@ -13,10 +13,13 @@ State is never normalised (the model's state encoder sees it raw, as in the refe
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import get_args
 
 import numpy as np
 
-MODES = ("fixed", "mean_std", "q01_q99", "none")
+from seer_jax.config import Normalization
+
+MODES: tuple[str, ...] = get_args(Normalization)  # also the modes a saved norm-stats file may name
 EPS = 1e-6
 
 

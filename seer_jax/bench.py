@@ -17,7 +17,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from seer_jax.config import Config, get_preset, override, to_dict
+from seer_jax.cli import preset_config
+from seer_jax.config import Config, to_dict
 from seer_jax.device_profile import seer_module, trace_calls
 
 # bf16 dense matrix peak used for MFU, TFLOP/s. The H100/H200 figure is the one the performance issue uses
@@ -313,11 +314,7 @@ def bench_infer(cfg: Config, batch_size: int, steps: int, warmup: int, cache_his
 
 
 def _resolve(args) -> Config:
-    try:
-        cfg = get_preset(args.preset)
-    except KeyError as e:
-        raise SystemExit(f"seer-jax bench: {e.args[0]}")
-    cfg = override(cfg, list(args.overrides))
+    cfg = preset_config(args.preset, args.overrides, f"bench {args.bench}")
     if getattr(args, "precision", None):
         cfg = replace(cfg, train=replace(cfg.train, precision=args.precision))
     if args.attention:

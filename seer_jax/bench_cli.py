@@ -21,18 +21,18 @@ from __future__ import annotations
 
 import argparse
 
-from seer_jax.cli import lazy
+from seer_jax.cli import add_preset_arguments, lazy
 
 # The parsers only: the measurements live in `seer_jax.bench` (JAX), imported when a command runs.
 
 
 def _config_args(p: argparse.ArgumentParser, batch_size: int) -> None:
-    p.add_argument("--preset", default="seer", help="the preset to measure (default: seer)")
+    add_preset_arguments(p, "the preset to measure (default: seer)", default="seer",
+                         overrides_help="config overrides, e.g. model.remat=true")
     p.add_argument("--batch-size", type=int, default=batch_size, help=f"global batch (default {batch_size})")
     p.add_argument("--attention", choices=("xla", "cudnn"), help="attention implementation (model.attention_impl; "
                    "default: the preset's)")
     p.add_argument("--out", help="write the JSON result here")
-    p.add_argument("overrides", nargs="*", metavar="section.field=value", help="config overrides, e.g. model.remat=true")
 
 
 def _common(p: argparse.ArgumentParser, batch_size: int) -> None:

@@ -4,7 +4,8 @@ Each command group lives next to the code it drives and exposes `register(subpar
 adds its parser and sets `func` on it. Building the parsers imports no JAX, TensorFlow or MuJoCo: groups
 load lazily (only the group named on the command line), and a group whose code needs those imports points
 `func` at it with `lazy("module:function")`, so `--help` stays fast and a serving install does not need the
-training or simulation extras.
+training or simulation extras. A command that builds its config from a preset declares it with
+`add_preset_arguments` and reads it with `preset_config`, so presets and overrides mean the same everywhere.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ import argparse
 import importlib
 import re
 import sys
+from typing import Sequence
 
 # command -> ("module[:register function]" providing `register`, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -61,6 +63,38 @@ def lazy(target: str):
 
     run.target = target
     return run
+
+
+def add_preset_arguments(parser: argparse.ArgumentParser, preset_help: str, *, default: str | None = None,
+                         required: bool = False, group=None, older: str | None = None,
+                         overrides_help: str = "config overrides of the preset, e.g. train.lr=3e-4") -> None:
+    """The arguments `preset_config` reads: `--preset NAME` (`older`: a second spelling of the flag; added to
+    `group` where given, e.g. one exclusive of --checkpoint) and the positional `overrides`
+    (section.field=value ...), which `main` also takes after an option."""
+    flags = ("--preset", older) if older else ("--preset",)
+    (group or parser).add_argument(*flags, dest="preset", default=default, required=required, metavar="PRESET",
+                                   help=preset_help)
+    parser.add_argument("overrides", nargs="*", metavar="section.field=value", help=overrides_help)
+
+
+def preset_config(preset: str, overrides: Sequence[str], command: str):
+    """The Config of a preset with `section.field=value` overrides applied, as every command reads them
+    (`seer_jax.config.override`); an unknown preset or a bad override stops with one line
+    `seer-jax COMMAND: ...`. Imports no JAX."""
+    from seer_jax.config import get_preset, override
+
+    try:
+        return override(get_preset(preset), list(overrides))
+    except KeyError as e:
+        raise SystemExit(f"seer-jax {command}: {e.args[0]}") from None
+    except ValueError as e:
+        raise SystemExit(f"seer-jax {command}: {e}") from None
+
+
+def refuse_overrides(args: argparse.Namespace, command: str) -> None:
+    """Stop where overrides were given to a command that reads its config from elsewhere than --preset."""
+    if args.overrides:
+        raise SystemExit(f"seer-jax {command}: overrides ({' '.join(args.overrides)}) apply to --preset only")
 
 
 def _register(sub, name: str, target: str, help_text: str) -> None:

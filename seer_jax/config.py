@@ -4,25 +4,45 @@ A `Config` holds `model`, `data`, `train` and `eval` parts. Presets are plain va
 shapes (`seer`, `seer_large`, plus small CPU shapes) and the benchmark recipes of the reference (its
 section 0). `override(cfg, ["train.lr=3e-4", "model.seq_len=7"])` changes fields by dotted path, and
 `to_dict`/`from_dict` round-trip a config through JSON, so a run can be reproduced from its saved file.
+
+The field annotations are the schema: an override's text is parsed by its field's annotation
+(`parse_value`), and every enumerated field is a `Literal` whose choices are checked, one place for all of
+them, whenever a section is built (from a preset, an override, a saved file or code).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
+import types
 from dataclasses import dataclass, field, replace
-from typing import Any
+from typing import Any, Literal, Union, get_args, get_origin, get_type_hints
 
 # CLIP image statistics: the reference normalises every frame with them (not ImageNet's).
 CLIP_MEAN = (0.48145466, 0.4578275, 0.40821073)
 CLIP_STD = (0.26862954, 0.26130258, 0.27577711)
-VISION_GELU = {"exact": "gelu", "tanh": "gelu_tanh"}  # model.vision_gelu -> layers.ACTIVATIONS name
-# The encoder modules of the parameter tree. The paper's recipes keep both frozen (pretrained MAE and CLIP);
+
+# The choices of the enumerated fields (each field's comment says what they do). `Encoder`: the encoder
+# modules of the parameter tree; the paper's recipes keep both frozen (pretrained MAE and CLIP), and
 # `train.train_encoders` names those a run trains instead.
-ENCODERS = ("vision_encoder", "text_encoder")
-# model.text_encoder: the CLIP text tower, or a learned bag of token embeddings (`seer_jax.model.instruction`).
-TEXT_ENCODERS = ("clip", "bag_of_tokens")
+Encoder = Literal["vision_encoder", "text_encoder"]
+TextEncoder = Literal["clip", "bag_of_tokens"]
+VisionGelu = Literal["exact", "tanh"]
+AttentionImpl = Literal["xla", "cudnn"]
+Dtype = Literal["float32", "bfloat16", "float16"]
+ShiftMode = Literal["per_frame", "per_window"]
+Normalization = Literal["fixed", "mean_std", "q01_q99", "none"]
+Assembly = Literal["auto", "processes", "threads"]
+Resident = Literal["auto", "on", "off"]
+Phase = Literal["pretrain", "finetune"]
+Precision = Literal["bf16", "fp32"]
+LiberoSuite = Literal["libero_10", "libero_90", "libero_spatial", "libero_object", "libero_goal"]
+Suite = Literal["playtable", "calvin", LiberoSuite, "real"]
+
+ENCODERS: tuple[str, ...] = get_args(Encoder)
+VISION_GELU = {"exact": "gelu", "tanh": "gelu_tanh"}  # model.vision_gelu -> layers.ACTIVATIONS name
 
 
 @dataclass(frozen=True)
@@ -55,7 +75,7 @@ class ModelConfig:
     vit_mlp_ratio: int = 4
     # Text encoder: the CLIP ViT-B/32 text tower ("clip"), or "bag_of_tokens": the mean of learned embeddings
     # (text_embed_dim wide) of the instruction's CLIP BPE tokens, for training without pretrained CLIP weights.
-    text_encoder: str = "clip"
+    text_encoder: TextEncoder = "clip"
     text_vocab_size: int = 49408
     text_context: int = 77
     text_width: int = 512
@@ -72,7 +92,7 @@ class ModelConfig:
     decoder_heads: int = 16
     decoder_mlp_ratio: int = 4
     # Numerics: the frozen MAE runs in `vision_dtype`; the rest computes in `compute_dtype`, params fp32.
-    vision_dtype: str = "bfloat16"
+    vision_dtype: Dtype = "bfloat16"
     # The frozen MAE's projection matmuls in FP8 (e4m3, per-tensor dynamic scales; `model.vit`); its
     # features then differ from `vision_dtype`'s by the tolerance in tests/model/test_fp8.py. Not faster
     # with jax 0.11.2 on an H100, which emits no FP8 matmuls for it (experiments/results/perf.md).
@@ -80,14 +100,15 @@ class ModelConfig:
     # The frozen MAE's GELU: "exact" (erf, as the MAE was trained) or "tanh" (its approximation: the MAE
     # alone 1.20x faster on an H100, features within the tolerance in tests/model/test_vision_gelu.py;
     # experiments/results/perf.md).
-    vision_gelu: str = "exact"
-    compute_dtype: str = "float32"
-    attention_impl: str = "xla"  # "xla" or "cudnn" (jax.nn.dot_product_attention implementation)
+    vision_gelu: VisionGelu = "exact"
+    compute_dtype: Dtype = "float32"
+    attention_impl: AttentionImpl = "xla"  # the jax.nn.dot_product_attention implementation
     # Recompute each backbone and foresight-decoder block in the backward pass instead of keeping its
     # activations: less memory (seer_large at B=64), more compute. Same values and gradients.
     remat: bool = False
 
     def __post_init__(self):
+        check_choices(self)
         no = self.num_obs_token_per_image
         if no and math.isqrt(no) ** 2 != no:
             raise ValueError(f"num_obs_token_per_image={no} must be a perfect square (foresight grid)")
@@ -99,12 +120,6 @@ class ModelConfig:
             raise ValueError(f"hidden_dim {self.hidden_dim} not divisible by decoder_heads {self.decoder_heads}")
         if self.atten_goal >= self.seq_len:
             raise ValueError(f"atten_goal {self.atten_goal} must be < seq_len {self.seq_len}")
-        if self.attention_impl not in ("xla", "cudnn"):
-            raise ValueError(f"attention_impl must be 'xla' or 'cudnn', got {self.attention_impl!r}")
-        if self.vision_gelu not in VISION_GELU:
-            raise ValueError(f"vision_gelu must be one of {sorted(VISION_GELU)}, got {self.vision_gelu!r}")
-        if self.text_encoder not in TEXT_ENCODERS:
-            raise ValueError(f"text_encoder must be one of {TEXT_ENCODERS}, got {self.text_encoder!r}")
 
     @property
     def state_dim(self) -> int:
@@ -137,10 +152,10 @@ class DataConfig:
     goal_offset: int = 4  # goal state at t + 4 for language-free pretraining
     rgb_pad: int = 10  # random-shift pad, static view
     gripper_pad: int = 4  # random-shift pad, wrist view
-    shift_mode: str = "per_frame"  # "per_frame" (reference) or "per_window"
+    shift_mode: ShiftMode = "per_frame"  # a shift per frame (reference) or one per window
     crop_scale: float = 0.0  # optional Octo-style random resized crop (0 = off)
     color_jitter: bool = False
-    normalization: str = "fixed"  # "fixed" (reference scaling), "mean_std", "q01_q99", "none"
+    normalization: Normalization = "fixed"  # "fixed": the reference scaling
     pad_mask: bool = True  # mask window steps past the episode end (off reproduces the reference)
     language: str = "instruction"  # "instruction", or a constant text such as "no lang"
     skip_bad: bool = False  # skip bad episodes (counted, reported) instead of stopping
@@ -153,17 +168,20 @@ class DataConfig:
     # Who writes a batch's random-shift crops: "processes" (worker processes over shared memory,
     # `data_pipelines.assembly`; Linux), "threads" (one interpreter lock), or "auto" (processes where
     # the platform has memfd_create, else threads). Same batches either way.
-    assembly: str = "auto"
+    assembly: Assembly = "auto"
     # Train from a copy of the decoded data set on the devices (or in host memory), windows and augmentation
     # gathered inside the jitted step (`seer_jax.train.resident`): "on", "off" (the TFDS loader), or "auto"
     # (resident when the config allows it and the set fits the memory budget).
-    resident: str = "auto"
+    resident: Resident = "auto"
     seed: int = 42
+
+    def __post_init__(self):
+        check_choices(self)
 
 
 @dataclass(frozen=True)
 class TrainConfig:
-    phase: str = "finetune"  # "pretrain" or "finetune"
+    phase: Phase = "finetune"
     lr: float = 1e-3
     warmup_steps: int = 1000
     total_steps: int = 20_000
@@ -176,7 +194,7 @@ class TrainConfig:
     grad_clip: float = 0.1
     clip_per_microbatch: bool = False  # True reproduces the reference (clips each micro-batch)
     flat_optimizer: bool = False  # the update over one raveled vector of all trainable tensors (optax.flatten)
-    precision: str = "bf16"  # "bf16" compute with fp32 master weights, or "fp32"
+    precision: Precision = "bf16"  # "bf16": bf16 compute with fp32 master weights
     arm_weight: float = 1.0
     gripper_weight: float = 0.01
     image_weight: float = 0.1  # reference 0.1 on the view mean; the paper's alpha is 0.5
@@ -185,7 +203,7 @@ class TrainConfig:
     init_from: str | None = None  # a pretraining checkpoint for fine-tuning
     # Encoders (of ENCODERS) the optimizer trains; the others stay frozen, and a frozen encoder must hold
     # loaded weights (`init_from`: converted MAE/CLIP or a run of ours) unless `allow_random_frozen`.
-    train_encoders: tuple[str, ...] = ()
+    train_encoders: tuple[Encoder, ...] = ()
     allow_random_frozen: bool = False
     # The trained encoders' learning rate as a fraction of `lr` (their updates scaled, weight decay included).
     encoder_lr_scale: float = 1.0
@@ -201,15 +219,9 @@ class TrainConfig:
     seed: int = 42
 
     def __post_init__(self):
-        if self.phase not in ("pretrain", "finetune"):
-            raise ValueError(f"phase must be 'pretrain' or 'finetune', got {self.phase!r}")
-        if self.precision not in ("bf16", "fp32"):
-            raise ValueError(f"precision must be 'bf16' or 'fp32', got {self.precision!r}")
+        check_choices(self)
         if self.encoder_lr_scale <= 0:
             raise ValueError(f"encoder_lr_scale must be > 0, got {self.encoder_lr_scale}")
-        unknown = [e for e in self.train_encoders if e not in ENCODERS]
-        if unknown:
-            raise ValueError(f"train_encoders: unknown module(s) {unknown}; encoders are {', '.join(ENCODERS)}")
 
     @property
     def frozen_encoders(self) -> tuple[str, ...]:
@@ -219,13 +231,22 @@ class TrainConfig:
 
 @dataclass(frozen=True)
 class EvalConfig:
-    suite: str = "playtable"  # "playtable", "libero", "calvin"
-    variant: str = "D"
-    chains: int = 1000
-    num_envs: int = 256
-    max_steps: int = 360  # per subtask (CALVIN) or per episode (LIBERO: 600)
+    """How a run is evaluated. `suite` names its benchmark ("real": a robot, no simulated suite). The eval
+    command of that suite, given the run's checkpoint, takes its defaults from here where no flag is given
+    (`eval sim`: the playtable's variant, chains, num_envs, max_steps; `eval calvin`: chains, max_steps;
+    `eval libero`: the LIBERO suite, max_steps), and the suite's protocol for a checkpoint of another suite.
+    The execution mode (temporal ensembling) is the policy's wherever it runs (`seer_jax.policy`)."""
+
+    suite: Suite = "playtable"
+    variant: str = "D"  # playtable: the held-out scene variant(s) (A-D, R<seed>, ranges R0-R7)
+    chains: int = 1000  # playtable and CALVIN: 5-task chains
+    num_envs: int = 256  # playtable: worlds stepped together
+    max_steps: int = 360  # per subtask (playtable, CALVIN) or per episode (LIBERO: 600)
     temporal_ensembling: bool = False  # CALVIN: first action of the chunk; LIBERO/real: ensembling
     ensembling_temp: float = 0.01
+
+    def __post_init__(self):
+        check_choices(self)
 
 
 @dataclass(frozen=True)
@@ -235,6 +256,92 @@ class Config:
     data: DataConfig = field(default_factory=DataConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
+
+
+# --------------------------------------------------------------------------------------------------
+# The schema: the field annotations parse overrides and name the choices of the enumerated fields.
+
+BOOLEAN_WORDS = (("true", "false"), ("1", "0"), ("yes", "no"), ("on", "off"))
+
+
+@functools.cache
+def field_types(cls: type) -> dict[str, Any]:
+    """{field: annotation} of a config dataclass, evaluated (the module's annotations are strings)."""
+    hints = get_type_hints(cls)
+    return {f.name: hints[f.name] for f in dataclasses.fields(cls)}
+
+
+@functools.cache
+def _section_names() -> dict[type, str]:
+    """{section class: its name in Config}, e.g. {ModelConfig: "model"}."""
+    return {hint: name for name, hint in field_types(Config).items() if dataclasses.is_dataclass(hint)}
+
+
+def _optional_of(hint: Any) -> Any:
+    """X of an annotation `X | None`; None for any other annotation."""
+    if get_origin(hint) in (Union, types.UnionType):
+        (inner,) = [a for a in get_args(hint) if a is not type(None)]
+        return inner
+    return None
+
+
+def _check_choice(value: Any, hint: Any, where: str) -> None:
+    if get_origin(hint) is Literal and value not in get_args(hint):
+        raise ValueError(f"{where}={value!r} is not one of {', '.join(map(repr, get_args(hint)))}")
+    if get_origin(hint) is tuple:
+        for i, item in enumerate(value):
+            _check_choice(item, get_args(hint)[0], f"{where}[{i}]")
+    if _optional_of(hint) is not None and value is not None:
+        _check_choice(value, _optional_of(hint), where)
+
+
+def check_choices(part) -> None:
+    """Every `Literal` field of a config section (a tuple's items and a set `X | None` included) holds one of
+    its choices, else a one-line ValueError `section.field='value' is not one of 'a', 'b'`. Each section's
+    `__post_init__` calls it, so presets, overrides, saved configs and code are checked alike."""
+    section = _section_names()[type(part)]
+    for name, hint in field_types(type(part)).items():
+        _check_choice(getattr(part, name), hint, f"{section}.{name}")
+
+
+def _parse(text: str, hint: Any) -> Any:
+    optional = _optional_of(hint)
+    if optional is not None:
+        return None if text.lower() == "none" else _parse(text, optional)
+    if get_origin(hint) is tuple:
+        return tuple(_parse(item, get_args(hint)[0]) for item in text.split(",") if item)
+    if get_origin(hint) is Literal:
+        return text  # its choices are checked when the section is built (check_choices)
+    if hint is bool:
+        for true, false in BOOLEAN_WORDS:
+            if text.lower() in (true, false):
+                return text.lower() == true
+        raise ValueError(text)
+    if hint in (int, float, str):
+        return hint(text)
+    raise TypeError(f"config fields of type {hint} have no override parser")
+
+
+def _describe(hint: Any) -> str:
+    if _optional_of(hint) is not None:
+        return f"{_describe(_optional_of(hint))} or none"
+    if get_origin(hint) is tuple:
+        return f"comma-separated {_describe(get_args(hint)[0])} values"
+    if hint is bool:
+        return "a boolean (" + ", ".join(f"{t}/{f}" for t, f in BOOLEAN_WORDS) + ")"
+    return hint.__name__
+
+
+def parse_value(text: str, hint: Any, where: str) -> Any:
+    """The value of an override's text for a field annotated `hint`: `int`, `float` and `str` as Python reads
+    them; `bool` from true/false, 1/0, yes/no, on/off (any case); `X | None` from `none` or X's text;
+    `tuple[X, ...]` from comma-separated X texts (empty items dropped: `train.train_encoders=` is ()); a
+    `Literal` choice as the text, which `check_choices` checks when the section is built. A text that does
+    not parse is a one-line ValueError `where: expected TYPE, got 'TEXT'`."""
+    try:
+        return _parse(text, hint)
+    except ValueError:
+        raise ValueError(f"{where}: expected {_describe(hint)}, got {text!r}") from None
 
 
 # --------------------------------------------------------------------------------------------------
@@ -273,42 +380,44 @@ def _pt(lr=1e-4, batch=640, warmup=1500, total=30_000, **kw) -> TrainConfig:
 def _presets() -> dict[str, Config]:
     calvin_data = DataConfig(datasets=("calvin",), window=13)
     libero_data = DataConfig(datasets=("libero_10",), window=10)
+    calvin_eval = EvalConfig(suite="calvin")
+    libero_eval = EvalConfig(suite="libero_10", max_steps=600, temporal_ensembling=True)
     p: dict[str, Config] = {}
-    p["seer"] = Config("seer", SEER, calvin_data, _ft())
-    p["seer_large"] = Config("seer_large", SEER_LARGE, calvin_data, _ft())
+    p["seer"] = Config("seer", SEER, calvin_data, _ft(), calvin_eval)
+    p["seer_large"] = Config("seer_large", SEER_LARGE, calvin_data, _ft(), calvin_eval)
     # CALVIN ABC-D (reference section 0). Step counts: 20 epochs of the nominal batch count.
     p["calvin_pretrain"] = Config(
         "calvin_pretrain", replace(SEER, seq_len=14, **PRETRAIN_FLAGS),
         DataConfig(datasets=("calvin_play",), window=17, language="no lang"),
-        _pt(batch=640, warmup=1523, total=20 * 1523))
+        _pt(batch=640, warmup=1523, total=20 * 1523), calvin_eval)
     p["calvin_finetune"] = Config(
         "calvin_finetune", SEER, calvin_data,
-        _ft(batch=512, warmup=1000, total=20_000, reset_action_token=True, reset_obs_token=True))
-    p["calvin_scratch"] = Config("calvin_scratch", SEER, calvin_data, _ft(batch=512))
+        _ft(batch=512, warmup=1000, total=20_000, reset_action_token=True, reset_obs_token=True), calvin_eval)
+    p["calvin_scratch"] = Config("calvin_scratch", SEER, calvin_data, _ft(batch=512), calvin_eval)
     p["calvin_large_pretrain"] = Config(
         "calvin_large_pretrain", replace(SEER_LARGE, seq_len=14, attn_robot_proprio_state=True, **PRETRAIN_FLAGS),
-        DataConfig(datasets=("calvin_play",), window=17, language="no lang"), _pt(batch=512))
-    p["calvin_large_finetune"] = Config("calvin_large_finetune", SEER_LARGE, calvin_data, _ft(batch=512))
+        DataConfig(datasets=("calvin_play",), window=17, language="no lang"), _pt(batch=512), calvin_eval)
+    p["calvin_large_finetune"] = Config("calvin_large_finetune", SEER_LARGE, calvin_data, _ft(batch=512),
+                                        calvin_eval)
     # LIBERO-LONG: pretrain on LIBERO-90, fine-tune on LIBERO-10.
     libero_model = replace(SEER, seq_len=7, gripper_width=True)
     p["libero_pretrain"] = Config(
         "libero_pretrain", replace(libero_model, seq_len=11, mask_l_obs_ratio=0.5, **PRETRAIN_FLAGS),
-        DataConfig(datasets=("libero_90",), window=11), _pt(batch=640, grad_accum=8))
+        DataConfig(datasets=("libero_90",), window=11), _pt(batch=640, grad_accum=8),
+        EvalConfig(suite="libero_90", max_steps=600))
     p["libero_finetune"] = Config(
         "libero_finetune", libero_model, libero_data,
-        _ft(batch=512, grad_accum=4, reset_action_token=True, reset_obs_token=True),
-        EvalConfig(suite="libero", max_steps=600, temporal_ensembling=True))
-    p["libero_scratch"] = Config(
-        "libero_scratch", libero_model, libero_data, _ft(batch=512, grad_accum=4),
-        EvalConfig(suite="libero", max_steps=600, temporal_ensembling=True))
+        _ft(batch=512, grad_accum=4, reset_action_token=True, reset_obs_token=True), libero_eval)
+    p["libero_scratch"] = Config("libero_scratch", libero_model, libero_data, _ft(batch=512, grad_accum=4),
+                                 libero_eval)
     # Real-robot pretraining on DROID and on an OXE mixture, and real fine-tuning.
     real_pt_model = replace(SEER, seq_len=11, **PRETRAIN_FLAGS)
     p["droid_pretrain"] = Config(
         "droid_pretrain", real_pt_model, DataConfig(datasets=("droid",), window=11),
-        _pt(batch=2048, grad_accum=2, warmup=3 * 11_300, total=20 * 11_300))
+        _pt(batch=2048, grad_accum=2, warmup=3 * 11_300, total=20 * 11_300), EvalConfig(suite="real"))
     p["oxe_pretrain"] = Config(
         "oxe_pretrain", real_pt_model, DataConfig(mixture="droid_oxe_magic", window=11),
-        _pt(batch=2048, grad_accum=2))
+        _pt(batch=2048, grad_accum=2), EvalConfig(suite="real"))
     p["real_finetune"] = Config(
         "real_finetune", replace(SEER, seq_len=7), DataConfig(window=10),
         _ft(batch=512, grad_accum=4, reset_action_token=True, reset_obs_token=True),
@@ -345,23 +454,6 @@ def get_preset(name: str) -> Config:
         raise KeyError(f"unknown preset {name!r}; known presets: {', '.join(sorted(PRESETS))}") from None
 
 
-def _coerce(value: str, current: Any, where: str) -> Any:
-    if isinstance(current, bool):
-        if value.lower() in ("1", "true", "yes", "on"):
-            return True
-        if value.lower() in ("0", "false", "no", "off"):
-            return False
-        raise ValueError(f"{where}: expected a boolean, got {value!r}")
-    if isinstance(current, tuple):
-        return tuple(_coerce(v, current[0], where) if current else v for v in value.split(",") if v)
-    if current is None:
-        return None if value.lower() == "none" else value
-    try:
-        return type(current)(value)
-    except ValueError:
-        raise ValueError(f"{where}: expected {type(current).__name__}, got {value!r}") from None
-
-
 def is_override(token: str) -> bool:
     """Whether a command-line token is an override `section.field=value` of a config section (model, data,
     train, eval); `override` then checks the field."""
@@ -372,7 +464,8 @@ def is_override(token: str) -> bool:
 
 
 def override(cfg: Config, assignments: list[str]) -> Config:
-    """Apply `section.field=value` assignments (e.g. `train.lr=3e-4`)."""
+    """Apply `section.field=value` assignments (e.g. `train.lr=3e-4`), each value parsed by its field's
+    annotation (`parse_value`)."""
     for a in assignments:
         if "=" not in a or "." not in a.split("=", 1)[0]:
             raise ValueError(f"override {a!r} must look like section.field=value")
@@ -381,10 +474,10 @@ def override(cfg: Config, assignments: list[str]) -> Config:
         part = getattr(cfg, section, None)
         if not dataclasses.is_dataclass(part):
             raise ValueError(f"override {a!r}: unknown section {section!r} (model, data, train, eval)")
-        names = {f.name for f in dataclasses.fields(part)}
-        if key not in names:
-            raise ValueError(f"override {a!r}: {section} has no field {key!r}; fields: {', '.join(sorted(names))}")
-        new_part = replace(part, **{key: _coerce(value, getattr(part, key), path)})
+        types_ = field_types(type(part))
+        if key not in types_:
+            raise ValueError(f"override {a!r}: {section} has no field {key!r}; fields: {', '.join(sorted(types_))}")
+        new_part = replace(part, **{key: parse_value(value, types_[key], path)})
         cfg = replace(cfg, **{section: new_part})
     return cfg
 
@@ -393,24 +486,27 @@ def to_dict(cfg: Config) -> dict:
     return dataclasses.asdict(cfg)
 
 
+# Values earlier versions saved that are spelled otherwise now: eval.suite "libero" was LIBERO-LONG.
+RENAMED_VALUES: dict[tuple[str, str], dict[Any, Any]] = {("eval", "suite"): {"libero": "libero_10"}}
+
+
 def from_dict(d: dict) -> Config:
-    def build(cls, values):
-        known = {f.name: f for f in dataclasses.fields(cls)}
-        unknown = set(values) - set(known)
+    """The Config of a `to_dict` dict (a saved config.json): missing fields take their defaults, unknown keys
+    are an error, lists become tuples and `RENAMED_VALUES` are read in today's spelling."""
+
+    def build(section, cls, values):
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(values) - known
         if unknown:
             raise ValueError(f"{cls.__name__}: unknown keys {sorted(unknown)}")
         kw = {}
         for k, v in values.items():
-            kw[k] = tuple(v) if isinstance(v, list) else v
+            v = tuple(v) if isinstance(v, list) else v
+            kw[k] = RENAMED_VALUES.get((section, k), {}).get(v, v)
         return cls(**kw)
 
-    return Config(
-        name=d.get("name", "custom"),
-        model=build(ModelConfig, d.get("model", {})),
-        data=build(DataConfig, d.get("data", {})),
-        train=build(TrainConfig, d.get("train", {})),
-        eval=build(EvalConfig, d.get("eval", {})),
-    )
+    parts = {name: build(name, cls, d.get(name, {})) for cls, name in _section_names().items()}
+    return Config(name=d.get("name", "custom"), **parts)
 
 
 def to_json(cfg: Config) -> str:

@@ -30,7 +30,8 @@ import numpy as np
 
 import seer_jax
 from seer_jax.bench import source_commit
-from seer_jax.config import Config, get_preset, to_json
+from seer_jax.cli import preset_config, refuse_overrides
+from seer_jax.config import Config, to_json
 from seer_jax.policy import init_cache, jitted_step, jitted_text, norm_arrays, warn_if_no_stats
 from seer_jax.serve.runtime import FORMAT
 
@@ -184,15 +185,13 @@ def run(args: argparse.Namespace) -> int:
             raise SystemExit("seer-jax export: --preset needs --random-init (untrained weights, for testing a setup)")
         from seer_jax.model.seer import init_params
 
-        try:
-            config = get_preset(args.preset)
-        except KeyError as e:
-            raise SystemExit(f"seer-jax export: {e.args[0]}")
+        config = preset_config(args.preset, args.overrides, "export")
         params, norm_stats = init_params(config.model, jax.random.key(args.seed)), None
         source = {"preset": args.preset, "random_init": True, "seed": args.seed}
     else:
         from seer_jax.train.checkpoint import CheckpointError, load_checkpoint
 
+        refuse_overrides(args, "export")
         try:
             ckpt = load_checkpoint(args.checkpoint, args.step)
         except CheckpointError as e:

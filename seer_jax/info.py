@@ -6,7 +6,8 @@ import argparse
 import json
 from pathlib import Path
 
-from seer_jax.config import PRESETS, get_preset, to_dict
+from seer_jax.cli import add_preset_arguments, preset_config, refuse_overrides
+from seer_jax.config import PRESETS, to_dict
 
 
 def parameter_report(cfg) -> dict:
@@ -57,6 +58,8 @@ def _checkpoint(args: argparse.Namespace) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.list_presets or args.checkpoint:
+        refuse_overrides(args, "info")
     if args.list_presets:
         for name, cfg in PRESETS.items():
             m, t = cfg.model, cfg.train
@@ -68,10 +71,7 @@ def run(args: argparse.Namespace) -> int:
         return _checkpoint(args)
     if not args.preset:
         raise SystemExit("seer-jax info: give --preset NAME, --checkpoint DIR or --list-presets")
-    try:
-        cfg = get_preset(args.preset)
-    except KeyError as e:
-        raise SystemExit(f"seer-jax info: {e.args[0]}")
+    cfg = preset_config(args.preset, args.overrides, "info")
     report = parameter_report(cfg)
     if args.json:
         print(json.dumps(report if not args.config else {**report, "config": to_dict(cfg)}, indent=2))
@@ -84,7 +84,8 @@ def run(args: argparse.Namespace) -> int:
 
 def register(subparsers, name: str, help_text: str) -> None:
     p = subparsers.add_parser(name, help=help_text, description=help_text)
-    p.add_argument("--preset", help="a preset name (see --list-presets)")
+    add_preset_arguments(p, "a preset name (see --list-presets)",
+                         overrides_help="with --preset: config overrides, e.g. model.hidden_dim=512")
     p.add_argument("--checkpoint", help="a seer-jax checkpoint: its root, a run directory or one step's directory")
     p.add_argument("--list-presets", action="store_true", help="list the named presets")
     p.add_argument("--json", action="store_true", help="machine-readable output")

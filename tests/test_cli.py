@@ -106,6 +106,23 @@ def test_preset_is_the_spelling_and_config_its_alias():
     assert "--preset PRESET" in _run(["train", "--help"]).stdout
 
 
+def test_every_command_with_a_preset_takes_overrides_the_same_way():
+    """`add_preset_arguments` declares them: the positional `overrides`, which `main` also takes after an
+    option (convert's --set is its documented spelling)."""
+    seen = []
+    for name in cli.COMMANDS:
+        actions = list(_actions(cli.build_parser([name])))
+        for path in {p for p, a in actions if a.dest == "preset"}:
+            dests = {a.dest for p, a in actions if p == path}
+            assert "overrides" in dests or (path[0] == "convert" and "set" in dests), path
+            seen.append(" ".join(path))
+    assert {"train", "bench train", "bench infer", "bench flops", "eval language", "info", "export",
+            "data precompute-features", "convert seer"} <= set(seen)
+    assert cli.preset_config("tiny", ["data.weights=0.5,0.5"], "info").data.weights == (0.5, 0.5)
+    with pytest.raises(SystemExit, match="^seer-jax bench train: unknown preset 'nope'"):
+        cli.preset_config("nope", [], "bench train")
+
+
 def _builder(root, name, version="1.0.0"):
     """A folder TFDS would take for a builder directory (only its dataset_info.json is looked at here)."""
     d = root / name / version
@@ -191,6 +208,12 @@ TRAIN = ["train", "--preset", "tiny", "--out", "r"]
     (["data", "stats", "nowhere@my_robot.toml"], "seer-jax data stats: spec file 'my_robot.toml' not found"),
     (["data", "precompute-features", "--preset", "tiny", "--data", "nowhere", "--out", "f"],
      "seer-jax data precompute-features: dataset 'nowhere' not found"),
+    (["data", "precompute-features", "--preset", "tiny", "--out", "f", "data.resident=yes"],
+     "seer-jax data precompute-features: data.resident='yes' is not one of 'auto', 'on', 'off'"),
+    (["info", "--preset", "tiny", "data.weights=0.5,abc"],
+     "seer-jax info: data.weights: expected comma-separated float values, got '0.5,abc'"),
+    (["info", "--preset", "tiny", "--json", "model.remat=maybe"], "seer-jax info: model.remat: expected a boolean"),
+    (["info", "--checkpoint", "nowhere", "train.lr=1"], "seer-jax info: overrides (train.lr=1) apply to --preset only"),
     (["info", "--checkpoint", "nowhere"], "seer-jax info: checkpoint directory"),
     (["export", "--checkpoint", "nowhere", "--out", "e"], "seer-jax export: checkpoint directory"),
     (["serve", "--export", "nowhere"], "seer-jax serve: export directory"),

@@ -8,9 +8,9 @@ from dataclasses import replace
 
 
 def _config(args):
-    from seer_jax.config import get_preset, override
+    from seer_jax.cli import preset_config
 
-    return override(get_preset(args.preset), args.set or [])
+    return preset_config(args.preset, args.set or [], f"convert {args.kind}")
 
 
 def _run(args: argparse.Namespace) -> int:

@@ -155,10 +155,16 @@ def load_calvin(calvin_root: str, num_chains: int, sequences_path: str | None = 
 
 
 def _run(args: argparse.Namespace) -> int:
-    if args.chains < 1:
-        raise SystemExit(f"--chains must be >= 1, got {args.chains}")
+    from seer_jax.config import EvalConfig
+    from seer_jax.evaluate.cli import eval_settings, settings_line
+
+    s, source = eval_settings(args, "eval calvin", ("calvin",), EvalConfig(suite="calvin", max_steps=MAX_STEPS),
+                              {"chains": "--chains", "max_steps": "--max-steps"})
+    if s["chains"] < 1:
+        raise SystemExit(f"--chains must be >= 1, got {s['chains']}")
+    print(settings_line("eval calvin", s, source), flush=True)
     try:
-        calvin = load_calvin(args.calvin_root, args.chains, args.sequences, args.calvin_conf)
+        calvin = load_calvin(args.calvin_root, s["chains"], args.sequences, args.calvin_conf)
     except (CalvinUnavailable, FileNotFoundError, ValueError) as e:
         raise SystemExit(f"error: {e}") from e
     from seer_jax.evaluate.policies import load_policy
@@ -166,7 +172,7 @@ def _run(args: argparse.Namespace) -> int:
     policy = load_policy(args.checkpoint, num_worlds=1, export=args.export,
                          **({} if args.export else {"temporal_ensembling": False}))
     m = evaluate_calvin(policy, calvin["env"], calvin["oracle"], calvin["annotations"], calvin["env_state"],
-                        calvin["sequences"], max_steps=args.max_steps, json_path=args.json)
+                        calvin["sequences"], max_steps=s["max_steps"], json_path=args.json)
     print(json.dumps({k: m[k] for k in ("avg_len", "avg_len_ci95", "success_at_length", "num_chains")}, indent=2))
     return 0
 
@@ -184,8 +190,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--calvin-conf", help="calvin_models/conf (default: next to the installed calvin_agent)")
     p.add_argument("--sequences", help="a JSON list of [initial_state, [subtasks]] (e.g. the reference's "
                                        "eval_sequences.json); default: calvin_agent's get_sequences")
-    p.add_argument("--chains", type=int, default=1000, help="number of 5-task chains (the protocol's 1000)")
-    p.add_argument("--max-steps", type=int, default=MAX_STEPS, help="control steps per subtask")
+    p.add_argument("--chains", type=int, help="number of 5-task chains (default: the checkpoint's eval.chains where "
+                                              "its eval.suite is calvin, else the protocol's 1000)")
+    p.add_argument("--max-steps", type=int, help=f"control steps per subtask (default: the checkpoint's "
+                                                 f"eval.max_steps where its eval.suite is calvin, else {MAX_STEPS})")
     p.add_argument("--json", help="write the metrics and per-chain results here")
     p.set_defaults(func=_run)
     return p

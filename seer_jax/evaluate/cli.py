@@ -2,9 +2,12 @@
 
 `eval sim --checkpoint` takes its defaults from the checkpoint: the image size from its `model.image_size`,
 the chains' tasks and the training variants from the `build_sim.json` that `seer-jax data build-sim` wrote
-beside the data sets named in the checkpoint's data metadata. It evaluates on variant D and on the first
-training variant (the one that shares D's button and switch sides, A, for the usual A,B,C). Explicit flags
-override every default.
+beside the data sets named in the checkpoint's data metadata, and the protocol (`eval.variant`, `chains`,
+`num_envs`, `max_steps`) from its `eval` section when that names the playtable (`EvalConfig`; otherwise the
+playtable's defaults). It evaluates on `eval.variant` (D) and on the first training variant (the one that
+shares D's button and switch sides, A, for the usual A,B,C). Explicit flags override every default.
+`eval calvin` and `eval libero` take their protocol defaults from the checkpoint's `eval` section the same
+way (`eval_settings`).
 """
 
 from __future__ import annotations
@@ -12,12 +15,16 @@ from __future__ import annotations
 import argparse
 import json
 from pathlib import Path
+from typing import Mapping, Sequence
+
+from seer_jax.config import EvalConfig
 
 BUILTIN_IMAGE_SIZE = 128  # built-in policies read no images; this is only the GIFs' size
 
 
-def _checkpoint_config(path: str, export: bool):
-    """(config, norm_stats) of a training checkpoint or an export directory, reading no parameters."""
+def checkpoint_config(path: str, export: bool, command: str):
+    """(config, norm_stats) of a training checkpoint or an export directory, reading no parameters; a path
+    that is neither stops with one line `seer-jax COMMAND: ...`."""
     if export:
         from seer_jax.config import from_dict
 
@@ -26,7 +33,7 @@ def _checkpoint_config(path: str, export: bool):
             return (from_dict(json.loads((d / "config.json").read_text())),
                     json.loads((d / "norm_stats.json").read_text()))
         except FileNotFoundError as e:
-            raise SystemExit(f"seer-jax eval sim: {path} is not an export directory ({e.filename} is missing)")
+            raise SystemExit(f"seer-jax {command}: {path} is not an export directory ({e.filename} is missing)")
     from seer_jax.train.checkpoint import CheckpointError, CheckpointManager, resolve
 
     try:
@@ -34,8 +41,34 @@ def _checkpoint_config(path: str, export: bool):
         with CheckpointManager(root, read_only=True) as manager:
             got = manager.restore(manager._step(step), load_params=False)
     except CheckpointError as e:
-        raise SystemExit(f"seer-jax eval sim: {e}")
+        raise SystemExit(f"seer-jax {command}: {e}")
     return got["config"], got["norm_stats"]
+
+
+def eval_settings(args: argparse.Namespace, command: str, suites: Sequence[str], protocol: EvalConfig,
+                  flags: Mapping[str, str], cfg=None) -> tuple[dict, dict]:
+    """({field: value}, {field: where it came from}) of an eval run's protocol fields, `flags` mapping each
+    EvalConfig field to its flag (default None): the flag where given; else the `eval` section of the
+    checkpoint's config (`cfg`, read from `args.checkpoint` when not passed) where its suite is one of
+    `suites`; else `protocol`, the suite's defaults."""
+    given = {f: getattr(args, flag[2:].replace("-", "_")) for f, flag in flags.items()}
+    if cfg is None and args.checkpoint and None in given.values():
+        cfg = checkpoint_config(args.checkpoint, args.export, command)[0]
+    own = cfg is not None and cfg.eval.suite in suites
+    fallback = "the default" if cfg is None else f"the default (the checkpoint's eval.suite is {cfg.eval.suite!r})"
+    values, source = {}, {}
+    for f, flag in flags.items():
+        if given[f] is not None:
+            values[f], source[f] = given[f], flag
+        else:
+            values[f] = getattr(cfg.eval if own else protocol, f)
+            source[f] = f"the checkpoint's eval.{f}" if own else fallback
+    return values, source
+
+
+def settings_line(command: str, values: dict, source: dict) -> str:
+    """One line saying each setting of a run and where it came from."""
+    return f"{command}: " + "; ".join(f"{k} {v!r} from {source[k]}" for k, v in values.items())
 
 
 def _build_record(builder_dir: str) -> tuple[dict | None, Path | None]:
@@ -80,12 +113,15 @@ def _split(text: str) -> list[str]:
 
 
 def sim_settings(args: argparse.Namespace) -> dict:
-    """Image size, tasks (None: all 33) and variants of an `eval sim` run, and where each came from."""
+    """Image size, tasks (None: all 33), variants, chains, num_envs and max_steps of an `eval sim` run, and
+    where each came from."""
     cfg = data = None
     if args.checkpoint:
-        cfg, norm_stats = _checkpoint_config(args.checkpoint, args.export)
+        cfg, norm_stats = checkpoint_config(args.checkpoint, args.export, "eval sim")
         data = training_data(norm_stats)
-    source = {}
+    protocol, source = eval_settings(args, "eval sim", ("playtable",), EvalConfig(),
+                                     {"variant": "--variants", "chains": "--chains", "num_envs": "--num-envs",
+                                      "max_steps": "--max-steps"}, cfg)
     if args.image_size is not None:
         image_size, source["image_size"] = args.image_size, "--image-size"
     elif cfg is not None:
@@ -101,22 +137,19 @@ def sim_settings(args: argparse.Namespace) -> dict:
     else:
         tasks = None
         source["tasks"] = f"all 33 ({data['unknown']}; pass --tasks)" if data is not None else "all 33"
-    if args.variants is not None:
-        from seer_jax.envs.scene import expand_variants
+    from seer_jax.envs.scene import expand_variants
 
-        try:
-            variants = expand_variants(args.variants)
-        except ValueError as e:
-            raise SystemExit(f"seer-jax eval sim: --variants {args.variants!r}: {e}") from None
-        source["variants"] = "--variants"
-    elif data is not None and data["variants"]:
-        seen = data["variants"][0]
-        variants = ["D"] + ([seen] if seen != "D" else [])
-        source["variants"] = f"D and the first training variant (trained on {','.join(data['variants'])})"
-    else:
-        variants, source["variants"] = ["D"], "D"
-    return {"image_size": image_size, "tasks": tasks, "variants": list(dict.fromkeys(variants)), "source": source,
-            "trained_on": data["variants"] if data else None}
+    spec = protocol.pop("variant")
+    try:
+        variants = expand_variants(spec)
+    except ValueError as e:
+        raise SystemExit(f"seer-jax eval sim: variants {spec!r} from {source['variant']}: {e}") from None
+    source["variants"] = source.pop("variant")
+    if args.variants is None and data is not None and data["variants"]:
+        variants.append(data["variants"][0])
+        source["variants"] += f" and the first training variant (trained on {','.join(data['variants'])})"
+    return {"image_size": image_size, "tasks": tasks, "variants": list(dict.fromkeys(variants)), **protocol,
+            "source": source, "trained_on": data["variants"] if data else None}
 
 
 def _sim(args: argparse.Namespace) -> int:
@@ -128,15 +161,15 @@ def _sim(args: argparse.Namespace) -> int:
 
     s = sim_settings(args)
     try:
-        make_chains(args.chains, args.seed, tasks=s["tasks"])  # unknown tasks, or too few for a chain: before loading
+        make_chains(s["chains"], args.seed, tasks=s["tasks"])  # unknown tasks, or too few for a chain: before loading
     except ValueError as e:
         raise SystemExit(f"seer-jax eval sim: {e}")
-    print("eval sim: " + "; ".join(f"{k} {v!r} from {s['source'][k]}" for k, v in
-                                   (("image_size", s["image_size"]), ("tasks", s["tasks"] or "all"),
-                                    ("variants", ",".join(s["variants"])))), flush=True)
+    shown = {"image_size": s["image_size"], "tasks": s["tasks"] or "all", "variants": ",".join(s["variants"]),
+             **{k: s[k] for k in ("chains", "num_envs", "max_steps")}}
+    print(settings_line("eval sim", shown, s["source"]), flush=True)
     policy = None
     if args.checkpoint:
-        policy = load_policy(args.checkpoint, num_worlds=min(args.num_envs, args.chains), export=args.export)
+        policy = load_policy(args.checkpoint, num_worlds=min(s["num_envs"], s["chains"]), export=args.export)
     try:
         if args.checkpoint:  # a model sees images: a renderer must run here, before anything is built
             select_backend(args.render)
@@ -149,7 +182,7 @@ def _sim(args: argparse.Namespace) -> int:
         p = policy or make_policy(args.policy, env, seed=args.seed,
                                   expert=ExpertConfig(speed=args.expert_speed, noise=args.expert_noise))
         where = out if out is None or j == 0 else out / f"variant_{variant}"
-        results[variant] = evaluate_chains(p, variant, args.chains, args.num_envs, max_steps=args.max_steps,
+        results[variant] = evaluate_chains(p, variant, s["chains"], s["num_envs"], max_steps=s["max_steps"],
                                            seed=args.seed, image_size=s["image_size"], render_backend=args.render,
                                            out_dir=where, num_gifs=args.gifs, env=env, tasks=s["tasks"])
         print(format_metrics(results[variant]), flush=True)
@@ -173,18 +206,23 @@ def register(subparsers, name: str, help_text: str) -> None:
                          description="CALVIN protocol on the playtable: fixed seeded 5-task chains, no reset "
                                      "between subtasks, abort at the first failure; reports Avg. Len, success at "
                                      "each length (and given the previous one), per-task success and what was done "
-                                     "when each task was asked. With --checkpoint the image size, the tasks and the "
-                                     "variants default to the checkpoint's (see --image-size, --tasks, --variants).")
+                                     "when each task was asked. With --checkpoint the image size, the tasks, the "
+                                     "variants and the protocol (its eval section, where that names the "
+                                     "playtable) default to the checkpoint's.")
     who = sim.add_mutually_exclusive_group(required=True)
     who.add_argument("--checkpoint", help="a Seer training checkpoint directory (or an export, with --export)")
     who.add_argument("--policy", choices=("expert", "noop"), help="a built-in policy instead of a checkpoint")
     sim.add_argument("--export", action="store_true", help="--checkpoint is an export directory")
     sim.add_argument("--variants", "--variant", dest="variants", metavar="V[,V...]",
                      help="scene variants to evaluate on, comma-separated (A-D, random layouts R<seed>, ranges "
-                          "R0-R7); default D and, with --checkpoint, also the first variant it was trained on")
-    sim.add_argument("--chains", type=int, default=1000, help="number of 5-task chains evaluated per variant")
-    sim.add_argument("--num-envs", type=int, default=256, help="worlds stepped together")
-    sim.add_argument("--max-steps", type=int, default=360, help="control steps allowed per subtask")
+                          f"R0-R7); default eval.variant ({EvalConfig().variant}) and, with --checkpoint, also the "
+                          "first variant it was trained on")
+    sim.add_argument("--chains", type=int, help=f"number of 5-task chains evaluated per variant (default "
+                                                f"eval.chains, {EvalConfig().chains})")
+    sim.add_argument("--num-envs", type=int, help=f"worlds stepped together (default eval.num_envs, "
+                                                  f"{EvalConfig().num_envs})")
+    sim.add_argument("--max-steps", type=int, help=f"control steps allowed per subtask (default eval.max_steps, "
+                                                   f"{EvalConfig().max_steps})")
     sim.add_argument("--image-size", type=int,
                      help=f"camera images' side in pixels; default the checkpoint's model.image_size "
                           f"({BUILTIN_IMAGE_SIZE} for --policy, whose images are only the GIFs')")

@@ -55,10 +55,12 @@ def probe(params: dict, model_cfg, tasks: list[str]) -> dict:
 
 def run(args: argparse.Namespace) -> int:
     from seer_jax.bench import environment
-    from seer_jax.config import get_preset, override, to_dict
+    from seer_jax.cli import preset_config, refuse_overrides
+    from seer_jax.config import to_dict
     from seer_jax.envs.tasks import TASKS
 
     if args.checkpoint:
+        refuse_overrides(args, "eval language")
         from seer_jax.train.checkpoint import load_checkpoint
 
         ckpt = load_checkpoint(args.checkpoint, args.step)
@@ -68,7 +70,7 @@ def run(args: argparse.Namespace) -> int:
 
         from seer_jax.model.seer import init_params
 
-        cfg = override(get_preset(args.preset), list(args.override))
+        cfg = preset_config(args.preset, args.overrides, "eval language")
         params, source = init_params(cfg.model, jax.random.key(args.seed)), f"random init of {args.preset}, seed {args.seed}"
     tasks = list(TASKS) if args.tasks == "all" else args.tasks.split(",")
     result = {**environment(), "source": source, "text_encoder": cfg.model.text_encoder,
@@ -82,14 +84,16 @@ def run(args: argparse.Namespace) -> int:
 
 
 def add_parser(sub) -> None:
+    from seer_jax.cli import add_preset_arguments
+
     p = sub.add_parser("language", help="how well a model's [LANG] token separates the tasks' instructions",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--checkpoint", help="a checkpoint or run directory")
-    src.add_argument("--preset", help="a preset at random init (the untrained baseline)")
+    add_preset_arguments(p, "a preset at random init (the untrained baseline)", group=src,
+                         overrides_help="with --preset: config overrides section.field=value")
     p.add_argument("--step", type=int, default=None, help="checkpoint step (default: the latest)")
     p.add_argument("--seed", type=int, default=0, help="init seed with --preset")
     p.add_argument("--tasks", default="all", help="comma-separated playtable tasks, or 'all' (default)")
     p.add_argument("--out", default=None, help="write the result as JSON here")
-    p.add_argument("override", nargs="*", help="with --preset: config overrides section.field=value")
     p.set_defaults(func=run)

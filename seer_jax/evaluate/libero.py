@@ -36,11 +36,13 @@ import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Iterator
+from typing import Callable, Iterator, get_args
 
 import numpy as np
 
-SUITES = ("libero_10", "libero_90", "libero_spatial", "libero_object", "libero_goal")
+from seer_jax.config import EvalConfig, LiberoSuite
+
+SUITES: tuple[str, ...] = get_args(LiberoSuite)
 MAX_STEPS = 600
 SETTLE_STEPS = 5
 IMAGE_SIZE = 128
@@ -471,14 +473,18 @@ def _run(args: argparse.Namespace) -> int:
         gl_environment()
     except (LiberoUnavailable, RendererUnavailable) as e:
         raise SystemExit(f"error: {e}") from e
+    from seer_jax.evaluate.cli import eval_settings, settings_line
     from seer_jax.evaluate.policies import load_policy
 
-    num_tasks = len(args.tasks) if args.tasks else len(suite_tasks(args.suite))
+    s, source = eval_settings(args, "eval libero", SUITES, EvalConfig(suite="libero_10", max_steps=MAX_STEPS),
+                              {"suite": "--suite", "max_steps": "--max-steps"})
+    print(settings_line("eval libero", s, source), flush=True)
+    num_tasks = len(args.tasks) if args.tasks else len(suite_tasks(s["suite"]))
     num_envs = max(1, min(args.num_envs, args.trials * num_tasks))
     kwargs = {} if args.export else {"temporal_ensembling": not args.no_ensembling}
     policy = load_policy(args.checkpoint, num_worlds=num_envs, export=args.export, **kwargs)
     try:
-        m = evaluate_libero(policy, args.suite, args.trials, num_envs, args.max_steps, args.tasks,
+        m = evaluate_libero(policy, s["suite"], args.trials, num_envs, s["max_steps"], args.tasks,
                             reference_first_obs=args.reference_first_obs, flip_upright=args.upright,
                             out_dir=args.out, videos_per_task=args.videos if args.out else 0, json_path=args.json)
     except ValueError as e:
@@ -497,12 +503,14 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                     "95 % Wilson intervals.")
     p.add_argument("--checkpoint", required=True, help="a Seer training checkpoint directory (or an export)")
     p.add_argument("--export", action="store_true", help="--checkpoint is an export directory")
-    p.add_argument("--suite", default="libero_10", choices=SUITES, help="task suite (libero_10 = LIBERO-LONG)")
+    p.add_argument("--suite", choices=SUITES, help="task suite (libero_10 = LIBERO-LONG; default: the "
+                                                  "checkpoint's eval.suite where it is a LIBERO suite, else libero_10)")
     p.add_argument("--trials", type=int, default=50, help="rollouts per task (init states 0..trials-1)")
     p.add_argument("--tasks", type=int, nargs="+", help="task indices (default: all)")
     p.add_argument("--num-envs", type=int, default=max(1, min(8, os.cpu_count() or 1)),
                    help="environment processes (= policy worlds)")
-    p.add_argument("--max-steps", type=int, default=MAX_STEPS, help=f"control steps per episode (default {MAX_STEPS})")
+    p.add_argument("--max-steps", type=int, help=f"control steps per episode (default: the checkpoint's "
+                                                 f"eval.max_steps where its eval.suite is a LIBERO suite, else {MAX_STEPS})")
     p.add_argument("--no-ensembling", action="store_true", help="execute the first chunk action instead")
     p.add_argument("--reference-first-obs", action="store_true",
                    help="feed the observation from before the settle steps first (the reference's behaviour)")

@@ -9,6 +9,8 @@ import argparse
 import logging
 import os
 
+from seer_jax.cli import add_preset_arguments
+
 
 def _exists(path: str | None, what: str, command: str) -> None:
     """Stop in one line, before JAX loads, when a directory given on the command line is not there."""
@@ -62,14 +64,15 @@ EXPORT = """\
 A self-contained policy artifact that runs with jax and numpy only (its layout: docs/serving.md).
 
   seer-jax export --checkpoint CKPT [--step N] --out DIR [--bf16] [--batch-size N] [--instructions FILE]
-  seer-jax export --preset NAME --random-init [--seed S] --out DIR [...]"""
+  seer-jax export --preset NAME [section.field=value ...] --random-init [--seed S] --out DIR [...]"""
 
 
 def register_export(subparsers, name: str, help_text: str) -> None:
     p = subparsers.add_parser(name, help=help_text, description=EXPORT)
     p.add_argument("--checkpoint", help="a seer-jax checkpoint (root, run directory or step directory)")
     p.add_argument("--step", type=int, help="checkpoint step (default: the latest)")
-    p.add_argument("--preset", help="a preset name, with --random-init")
+    add_preset_arguments(p, "a preset name, with --random-init",
+                         overrides_help="with --preset: config overrides, e.g. model.seq_len=7")
     p.add_argument("--random-init", action="store_true", help="untrained weights (for testing a robot setup)")
     p.add_argument("--seed", type=int, default=0, help="seed of --random-init")
     p.add_argument("--out", required=True, help="output directory (absent or empty)")

@@ -73,13 +73,10 @@ def absolute_paths(cfg, command: str):
 
 def config_from_args(args, command: str):
     """The preset, its overrides and --data as one Config with absolute paths (no JAX imported)."""
-    from seer_jax.config import get_preset, override
+    from seer_jax.cli import preset_config
 
     data, more = split_data_args(args.data or [], command)
-    try:
-        cfg = override(get_preset(args.preset), list(args.overrides) + more)
-    except (KeyError, ValueError) as e:
-        raise SystemExit(f"seer-jax {command}: {e.args[0] if isinstance(e, KeyError) else e}") from None
+    cfg = preset_config(args.preset, list(args.overrides) + more, command)
     if data:
         cfg = dataclasses.replace(cfg, data=dataclasses.replace(cfg.data, datasets=tuple(data), mixture=None))
     return absolute_paths(cfg, command)
@@ -119,11 +116,12 @@ def run(args: argparse.Namespace) -> int:
 
 
 def register(subparsers, name: str, help_text: str) -> None:
+    from seer_jax.cli import add_preset_arguments
+
     p = subparsers.add_parser(name, help=help_text, description=__doc__.split("\n\n")[0], epilog=EPILOG)
-    p.add_argument("--preset", "--config", dest="preset", required=True, metavar="PRESET",
-                   help="a preset name (seer-jax info --list-presets); --config is the older spelling")
-    p.add_argument("overrides", nargs="*", metavar="section.field=value",
-                   help="config overrides, e.g. train.lr=3e-4 (also accepted after --data)")
+    add_preset_arguments(p, "a preset name (seer-jax info --list-presets); --config is the older spelling",
+                         required=True, older="--config",
+                         overrides_help="config overrides, e.g. train.lr=3e-4 (also accepted after --data)")
     p.add_argument("--data", nargs="+", metavar="DIR", help="data sets (sets data.datasets): builder or dataset "
                    "directories, a build-sim --out folder holding one, or names under data.data_dir; "
                    "'synthetic' for an in-memory stand-in")

@@ -151,7 +151,7 @@ def test_cli_reports_missing_calvin_clearly(tmp_path, monkeypatch):
     monkeypatch.setattr(builtins, "__import__", no_calvin)
     parser = argparse.ArgumentParser()
     calvin.add_parser(parser.add_subparsers())
-    args = parser.parse_args(["calvin", "--checkpoint", str(tmp_path), "--calvin-root", str(tmp_path)])
-    assert args.chains == 1000
+    args = parser.parse_args(["calvin", "--checkpoint", str(tmp_path), "--calvin-root", str(tmp_path),
+                              "--chains", "1000", "--max-steps", "360"])  # flags given: no config is read
     with pytest.raises(SystemExit, match="calvin_env and calvin_agent"):
         args.func(args)

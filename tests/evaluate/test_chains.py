@@ -289,6 +289,58 @@ def test_eval_sim_defaults_come_from_the_checkpoint(small_checkpoint):
         sim_settings(_sim_args("--checkpoint", str(small_checkpoint / "nowhere")))
 
 
+def test_eval_sim_takes_its_protocol_from_the_checkpoints_eval_section(small_checkpoint):
+    import jax
+
+    from seer_jax.config import get_preset, override
+    from seer_jax.evaluate.cli import sim_settings
+    from seer_jax.model.seer import param_shapes
+    from seer_jax.train.checkpoint import save_checkpoint
+
+    cfg = override(get_preset("tiny"), ["eval.variant=C", "eval.chains=7", "eval.max_steps=90"])
+    builder = small_checkpoint / "data" / "playtable_demos" / "1.0.0"
+    meta = {"datasets": [{"name": "playtable_demos", "builder_dir": str(builder), "split": "train", "stats": None,
+                          "normalization": {"mode": "none", "fixed_scale": [1.0] * 6, "action_stats": {}}}]}
+    params = jax.tree.map(lambda x: np.zeros(x.shape, x.dtype), param_shapes(cfg.model))
+    save_checkpoint(small_checkpoint / "protocol", 1, params, cfg, norm_stats=meta)
+    s = sim_settings(_sim_args("--checkpoint", str(small_checkpoint / "protocol")))
+    assert s["variants"] == ["C", "B"] and (s["chains"], s["num_envs"], s["max_steps"]) == (7, 256, 90)
+    assert s["source"]["chains"] == "the checkpoint's eval.chains"
+    assert s["source"]["variants"].startswith("the checkpoint's eval.variant and the first training variant")
+    s = sim_settings(_sim_args("--checkpoint", str(small_checkpoint / "protocol"), "--chains", "2", "--variant", "A"))
+    assert s["variants"] == ["A"] and s["chains"] == 2 and s["source"]["chains"] == "--chains"
+    builtin = sim_settings(_sim_args("--policy", "noop"))
+    assert (builtin["chains"], builtin["num_envs"], builtin["max_steps"]) == (1000, 256, 360)
+
+
+def test_each_eval_command_reads_only_its_own_suites_eval_section():
+    import argparse
+
+    from seer_jax.config import EvalConfig, get_preset, override
+    from seer_jax.evaluate.cli import eval_settings
+    from seer_jax.evaluate.libero import SUITES
+
+    def libero(cfg, **flags):
+        args = argparse.Namespace(checkpoint="ckpt", export=False, **{"suite": None, "max_steps": None, **flags})
+        return eval_settings(args, "eval libero", SUITES, EvalConfig(suite="libero_10", max_steps=600),
+                             {"suite": "--suite", "max_steps": "--max-steps"}, cfg)
+
+    own = override(get_preset("libero_pretrain"), ["eval.max_steps=500"])
+    assert libero(own) == ({"suite": "libero_90", "max_steps": 500},
+                           {"suite": "the checkpoint's eval.suite", "max_steps": "the checkpoint's eval.max_steps"})
+    values, source = libero(get_preset("tiny"))  # a playtable run: LIBERO's protocol, not its 360 steps
+    assert values == {"suite": "libero_10", "max_steps": 600}
+    assert source["max_steps"] == "the default (the checkpoint's eval.suite is 'playtable')"
+    assert libero(own, max_steps=9)[0]["max_steps"] == 9
+    calvin = override(get_preset("calvin_finetune"), ["eval.chains=10"])
+    args = argparse.Namespace(checkpoint="ckpt", export=False, chains=None, max_steps=None)
+    flags = {"chains": "--chains", "max_steps": "--max-steps"}
+    assert eval_settings(args, "eval calvin", ("calvin",), EvalConfig(suite="calvin"), flags, calvin)[0] == {
+        "chains": 10, "max_steps": 360}
+    assert eval_settings(args, "eval sim", ("playtable",), EvalConfig(), flags, calvin)[0] == {
+        "chains": 1000, "max_steps": 360}
+
+
 def test_eval_sim_defaults_without_build_metadata(small_checkpoint, tmp_path):
     import shutil
 

@@ -145,7 +145,7 @@ def test_cli_runs_a_seer_checkpoint(tmp_path):
     libero.add_parser(parser.add_subparsers())
     args = parser.parse_args(["libero", "--checkpoint", str(tmp_path / "ckpt"), "--tasks", "3", "--trials", "1",
                               "--max-steps", "4", "--num-envs", "2", "--out", str(tmp_path / "out")])
-    assert args.suite == "libero_10" and not args.no_ensembling
+    assert args.suite is None and not args.no_ensembling  # the suite: libero_10, as tiny's eval.suite is not LIBERO's
     assert args.func(args) == 0
     m = json.loads((tmp_path / "out" / "metrics.json").read_text())
     assert m["episodes"] == [{"task": 3, "trial": 0, "success": False, "steps": 4}]

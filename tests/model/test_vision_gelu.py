@@ -42,5 +42,5 @@ def test_the_option_reaches_the_mae_and_is_checked():
 
     assert mae_activation(override(get_preset("tiny"), ["model.vision_gelu=tanh"])) == "gelu_tanh"
     assert mae_activation(get_preset("tiny")) == "gelu"
-    with pytest.raises(ValueError, match="vision_gelu must be one of"):
+    with pytest.raises(ValueError, match="model.vision_gelu='fast' is not one of 'exact', 'tanh'"):
         override(get_preset("tiny"), ["model.vision_gelu=fast"])
