@@ -46,9 +46,11 @@ def demo_config(data_dir: str, steps: int, batch_size: int, overrides: list[str]
     cfg = replace(cfg, name="demo",
                   data=replace(cfg.data, datasets=(data_dir,), shuffle_buffer=2000),
                   train=replace(cfg.train, total_steps=steps, warmup_steps=max(1, steps // 20), batch_size=batch_size,
-                                checkpoint_every=steps, eval_every=max(1, steps // 4), log_every=10),
-                  eval=replace(cfg.eval, variant="D"))
-    return override(cfg, overrides)
+                                checkpoint_every=steps, eval_every=max(1, steps // 4), log_every=10))
+    try:
+        return override(cfg, overrides)
+    except ValueError as e:
+        raise SystemExit(f"seer-jax demo: {e}") from None
 
 
 def plot_losses(metrics_file: Path, out: Path) -> Path:
@@ -216,6 +218,7 @@ def run(args: argparse.Namespace) -> int:
     from seer_jax.train.loop import train
 
     out = Path(args.out).absolute()
+    demo_config(str(out), args.steps, args.batch_size, list(args.overrides))  # a bad override stops here, at once
     try:
         select_backend()  # before anything is written to --out
     except RendererUnavailable as e:
@@ -229,7 +232,7 @@ def run(args: argparse.Namespace) -> int:
         data = build_dataset(out / "data", variants=tuple(args.variants.split(",")),
                              episodes_per_task=args.episodes_per_task, image_size=args.image_size, seed=args.seed,
                              num_envs=args.num_envs, tasks=tasks, overwrite=True)
-    cfg = demo_config(data["demos_dir"], args.steps, args.batch_size, list(args.override))
+    cfg = demo_config(data["demos_dir"], args.steps, args.batch_size, list(args.overrides))
     cfg = replace(cfg, model=replace(cfg.model, image_size=args.image_size))
     with _stage("2/4 train Seer (preset small)", timings):
         result = train(cfg, out / "run", train_split="train[:90%]", val_split="train[90%:]", tensorboard=False)
@@ -279,5 +282,6 @@ def register(subparsers, name: str, help_text: str) -> None:
     p.add_argument("--chains", type=int, default=16, help="evaluation chains on variant D")
     p.add_argument("--max-steps", type=int, default=180, help="control steps per subtask (CALVIN: 360)")
     p.add_argument("--seed", type=int, default=0, help="seed of the data, the evaluation chains and training")
-    p.add_argument("override", nargs="*", help="config overrides section.field=value")
+    p.add_argument("overrides", nargs="*", metavar="section.field=value",
+                   help="config overrides of the demo's `small` config, e.g. train.lr=3e-4")
     p.set_defaults(func=run)

@@ -76,18 +76,28 @@ def normalizer_from_stats(norm_stats: Mapping | None, dataset: str | None = None
 
 
 def dataset_entry(norm_stats: Mapping | None, dataset: str | None = None) -> Mapping | None:
-    """The data loader's metadata entry of `dataset` (the only one when None) in a checkpoint's `norm_stats`:
-    its name, normaliser, stats and dataset spec ("spec"). None when the stats are a bare `Normalizer.metadata()`
-    dict or absent."""
+    """The data loader's metadata entry of `dataset` in a checkpoint's `norm_stats`: its name, normaliser, stats
+    and dataset spec ("spec"). With `dataset` None: the only entry, or the first where every entry has the same
+    normaliser (several data sets in the same units, e.g. two build-sim sets). None when the stats are a bare
+    `Normalizer.metadata()` dict or absent."""
     if norm_stats is None or "datasets" not in norm_stats:
         return None
     entries = list(norm_stats["datasets"])
     names = [e.get("name") for e in entries]
+    if dataset is None and len(entries) > 1 and len({_arm_units(e) for e in entries}) == 1:
+        return entries[0]
     if dataset is None and len(entries) != 1:
         raise ValueError(f"the normalisation stats describe the datasets {names}; choose one (dataset=...)")
     if dataset is not None and dataset not in names:
         raise ValueError(f"dataset {dataset!r} is not in the normalisation stats; they describe {names}")
     return entries[0 if dataset is None else names.index(dataset)]
+
+
+def _arm_units(entry: Mapping) -> tuple:
+    """What an entry's normaliser makes of a probe of arm values: equal for entries in the same units (a "fixed"
+    normaliser ignores its data set's action stats)."""
+    probe = np.linspace(-1.0, 1.0, 6, dtype=np.float32)
+    return tuple(np.asarray(normalizer_from_stats(entry.get("normalization") or {}).arm_inverse(probe)).tolist())
 
 
 def norm_arrays(norm_stats: Mapping | None, dataset: str | None = None) -> dict[str, np.ndarray]:

@@ -52,7 +52,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-MODES = ("auto", "on", "off")
 STATE_FORMAT = "seer-jax/resident-state/1"
 DEVICE_SHARE = 0.4  # of one accelerator's memory: the rest is the training's
 HOST_SHARE = 0.5  # of the host's available memory (decoding holds up to twice the set for a moment)
@@ -69,8 +68,6 @@ class NotResident(Exception):
 def config_blocker(cfg) -> str | None:
     """Why this config cannot train from a resident set, or None."""
     d = cfg.data
-    if d.resident not in MODES:
-        raise ValueError(f"data.resident={d.resident!r} is not one of {MODES}")
     if tuple(d.datasets) == ("synthetic",):
         return "--data synthetic is generated in memory already"
     if d.features_dir:
@@ -418,8 +415,6 @@ def resident_source(cfg, split: str, batch_size: int, process_index: int, proces
     """The resident set `data.resident` selects for `split`, or None for the TFDS loader (said why, for
     "auto"); "on" raises a ValueError when the set cannot be resident."""
     mode = cfg.data.resident
-    if mode not in MODES:
-        raise ValueError(f"data.resident={mode!r} is not one of {MODES}")
     if mode == "off":
         return None
     try:

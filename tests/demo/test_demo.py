@@ -24,3 +24,10 @@ def test_demo_writes_a_report(tmp_path):
     for piece in ("losses.png", "foresight.png", "eval_seer/chains.png", "training variant A"):
         assert piece in report
     assert (out / "losses.png").stat().st_size > 0 and (out / "foresight.png").stat().st_size > 0
+
+
+def test_a_bad_override_stops_the_demo_before_it_builds_anything(tmp_path):
+    out = tmp_path / "demo"
+    with pytest.raises(SystemExit, match=r"^seer-jax demo: train\.lr: expected float, got 'abc'$"):
+        main(["demo", "--out", str(out), "--steps", "3", "train.lr=abc"])
+    assert not out.exists()

@@ -170,6 +170,11 @@ def test_denormalisation_from_the_loader_metadata():
         assert all(np.array_equal(got[k], want[k]) for k in want)
     single = norm_arrays({"datasets": [{"name": "droid", "normalization": droid}]})
     np.testing.assert_allclose(single["arm_scale"], [0.02] * 3 + [0.05] * 3, rtol=1e-6)
+    # Several data sets in the same units (two build-sim sets) need no choice.
+    other_stats = {**droid, "action_stats": {"mean": [0.1] * 7, "std": [0.5] * 7}}  # unused by "fixed"
+    same = norm_arrays({"datasets": [{"name": "playtable_demos", "normalization": droid},
+                                     {"name": "playtable_demos", "normalization": other_stats}]})
+    assert all(np.array_equal(same[k], single[k]) for k in single)
     with pytest.raises(ValueError, match="single normaliser"):
         norm_arrays(droid, "droid")
 
