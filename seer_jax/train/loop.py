@@ -220,6 +220,20 @@ def _data_metadata(source):
     return meta() if callable(meta) else meta
 
 
+def check_same_specs(saved: dict | None, current: dict | None) -> None:
+    """Stop a resume whose data sets are now read with another dataset spec than the checkpoint's: the saved
+    stats and normalisers describe the old reading (`data_pipelines.standardize`)."""
+    if not saved or not current or "datasets" not in saved or "datasets" not in current:
+        return
+    for old, new in zip(saved["datasets"], current["datasets"]):
+        a, b = old.get("spec"), new.get("spec")
+        if a is not None and b is not None and a != b:
+            changed = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k))
+            raise TrainError(f"data set {new.get('name')!r} is now read with another dataset spec than the "
+                             f"checkpoint's (changed: {', '.join(changed)}); resume with the spec it was trained "
+                             f"with, or start a new --out")
+
+
 def _saved_stats(meta: dict | None) -> list | None:
     """The per-dataset stats inside a checkpoint's norm_stats item, to rebuild the same normalisers."""
     if not meta or "datasets" not in meta:
@@ -305,6 +319,8 @@ def train(cfg: Config, out_dir: str | Path, *, resume: bool = False, stop_at: in
         if data_state is not None:
             batches.restore(data_state)
         norm_stats = _data_metadata(source)
+        if got is not None:
+            check_same_specs(got["norm_stats"], norm_stats)
         train_step = make_train_step(cfg, mesh, optimizer, shardings)
         train_step, step_inputs = fused_step(batches, train_step, shardings)  # a resident set: one call
         val = val_start = eval_step = predict = None

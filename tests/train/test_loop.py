@@ -114,3 +114,28 @@ def test_sigkill_during_save_then_resume(reference_run, tmp_path):
     assert not [p.name for p in ckpts.iterdir() if not p.name.isdigit()]  # the partial save was cleaned up
     _assert_tree_close(_params(tmp_path, 4), _params(ref, 4), atol=1e-7)
     assert _metrics(tmp_path)[3]["total"] == _metrics(ref)[3]["total"]
+
+
+def _spec_factory(spec):
+    """Synthetic windows whose metadata names one data set read with dataset spec `spec`."""
+    make = source_factory(32)
+
+    def factory(cfg, split, batch_size, process_index, process_count, seed, stats=None):
+        source = make(cfg, split, batch_size, process_index, process_count, seed)
+        source.metadata = lambda: {"datasets": [{"name": "my_robot", "spec": spec, "stats": None}]}
+        return source
+    return factory
+
+
+def test_resume_refuses_a_changed_dataset_spec(tmp_path):
+    cfg = override(get_preset("tiny"), FAST)
+    spec = {"standardize": "my_robot", "fixed_scale": [50.0] * 6, "spec": {"control_rate_hz": 10.0}}
+    train(cfg, tmp_path, stop_at=2, make_source=_spec_factory(spec), progress=False, tensorboard=False)
+    edited = {**spec, "fixed_scale": [20.0] * 6}
+    with pytest.raises(TrainError, match=r"^data set 'my_robot' is now read with another dataset spec than the "
+                                         r"checkpoint's \(changed: fixed_scale\)"):
+        train(cfg, tmp_path, resume=True, stop_at=3, make_source=_spec_factory(edited), progress=False,
+              tensorboard=False)
+    result = train(cfg, tmp_path, resume=True, stop_at=3, make_source=_spec_factory(spec), progress=False,
+                   tensorboard=False)
+    assert result["step"] == 3
