@@ -189,7 +189,7 @@ def run(args: argparse.Namespace) -> int:
         params, norm_stats = init_params(config.model, jax.random.key(args.seed)), None
         source = {"preset": args.preset, "random_init": True, "seed": args.seed}
     else:
-        from seer_jax.train.checkpoint import CheckpointError, load_checkpoint
+        from seer_jax.checkpoint import CheckpointError, load_checkpoint
 
         refuse_overrides(args, "export")
         try:

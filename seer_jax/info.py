@@ -39,7 +39,7 @@ def _checkpoint(args: argparse.Namespace) -> int:
     path = Path(args.checkpoint).expanduser().absolute()
     if not path.exists():  # before JAX and Orbax load
         raise SystemExit(f"seer-jax info: checkpoint directory {path} does not exist")
-    from seer_jax.train.checkpoint import CheckpointError, CheckpointManager, describe_checkpoint
+    from seer_jax.checkpoint import CheckpointError, CheckpointManager, describe_checkpoint
 
     try:
         info = describe_checkpoint(path)

@@ -350,8 +350,8 @@ class Policy:
 
     @classmethod
     def from_checkpoint(cls, directory, step: int | None = None, **kwargs) -> "Policy":
-        """From a training checkpoint (`seer_jax.train.checkpoint`), with its config and norm stats."""
-        from seer_jax.train.checkpoint import load_checkpoint
+        """From a training checkpoint (`seer_jax.checkpoint`), with its config and norm stats."""
+        from seer_jax.checkpoint import load_checkpoint
 
         ckpt = load_checkpoint(directory, step)
         warn_if_no_stats(ckpt["config"], ckpt["norm_stats"], str(directory))

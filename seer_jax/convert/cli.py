@@ -43,7 +43,7 @@ def _run(args: argparse.Namespace) -> int:
 
 def run(args: argparse.Namespace) -> int:
     from seer_jax.convert.weights import ConversionError
-    from seer_jax.train.checkpoint import CheckpointError
+    from seer_jax.checkpoint import CheckpointError
 
     try:
         return _run(args)

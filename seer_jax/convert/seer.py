@@ -169,7 +169,7 @@ def read_reference(src: str | Path, trust_pickle: bool = False) -> tuple[dict, l
 
 def load_component(path: str | Path, kind: str, cfg: ModelConfig, vocab=None, trust_pickle: bool = False) -> Converted:
     """`--mae` / `--clip`: a source file or directory, or a seer-jax checkpoint that holds the module."""
-    from seer_jax.train.checkpoint import CheckpointError, load_checkpoint
+    from seer_jax.checkpoint import CheckpointError, load_checkpoint
 
     path = Path(path)
     if path.is_file() or is_hf_dir(path):
@@ -191,7 +191,7 @@ def load_component(path: str | Path, kind: str, cfg: ModelConfig, vocab=None, tr
     report = Report(str(path), "seer-jax checkpoint", converted=len(jax.tree.leaves(params)))
     extras = None
     if kind == "clip":
-        from seer_jax.train.checkpoint import resolve
+        from seer_jax.checkpoint import resolve
 
         merges, source = clip_convert.load_clip_tokenizer(resolve(path)[0], vocab, fields["text_vocab_size"])
         extras = {"merges": merges, "vocab_source": source}

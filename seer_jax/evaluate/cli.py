@@ -34,7 +34,7 @@ def checkpoint_config(path: str, export: bool, command: str):
                     json.loads((d / "norm_stats.json").read_text()))
         except FileNotFoundError as e:
             raise SystemExit(f"seer-jax {command}: {path} is not an export directory ({e.filename} is missing)")
-    from seer_jax.train.checkpoint import CheckpointError, CheckpointManager, resolve
+    from seer_jax.checkpoint import CheckpointError, CheckpointManager, resolve
 
     try:
         root, step = resolve(path)

@@ -61,7 +61,7 @@ def run(args: argparse.Namespace) -> int:
 
     if args.checkpoint:
         refuse_overrides(args, "eval language")
-        from seer_jax.train.checkpoint import load_checkpoint
+        from seer_jax.checkpoint import load_checkpoint
 
         ckpt = load_checkpoint(args.checkpoint, args.step)
         params, cfg, source = ckpt["params"], ckpt["config"], str(Path(args.checkpoint).absolute())

@@ -1,1 +1,1 @@
-"""Training: optimizer, train state and step, the loop, checkpoints (`seer_jax.train.checkpoint`)."""
+"""Training: optimizer, train state and step, the loop; the loop saves and resumes through `seer_jax.checkpoint`."""

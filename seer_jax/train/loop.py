@@ -3,7 +3,7 @@
 Run directory (`out_dir`):
   config.json       the run's config (also saved in every checkpoint)
   init_report.json  what `train.init_from` copied, reset, sliced, and found missing or unexpected
-  checkpoints/      Orbax steps (see `seer_jax.train.checkpoint`)
+  checkpoints/      Orbax steps (see `seer_jax.checkpoint`)
   metrics.jsonl, tb/  (see `seer_jax.train.logger`)
 
 Resume (`resume=True`): the latest complete checkpoint gives params, optimizer state, step, RNG and the data
@@ -26,9 +26,8 @@ from typing import Callable
 
 import jax
 
-from seer_jax import parallel
+from seer_jax import checkpoint as ckpt, parallel
 from seer_jax.config import Config, to_dict, to_json
-from seer_jax.train import checkpoint as ckpt
 from seer_jax.train.checks import config_problems, data_problem, micro_batch, stop_problem
 from seer_jax.train.data import GlobalBatches, fused_step, global_batches, per_host_batch_size
 from seer_jax.train.diagnostics import SUMS as DECISION_SUMS, decision_inputs, decision_metrics

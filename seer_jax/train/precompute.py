@@ -27,7 +27,7 @@ def encoder_params(cfg: Config) -> dict:
     """Seer params whose vision encoder is the one a training run of `cfg` starts from."""
     params = init_params(cfg.model, jax.random.key(cfg.train.seed))
     if cfg.train.init_from:
-        from seer_jax.train.checkpoint import load_checkpoint
+        from seer_jax.checkpoint import load_checkpoint
 
         loaded = load_checkpoint(cfg.train.init_from)["params"]
         if "vision_encoder" not in loaded:

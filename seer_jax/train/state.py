@@ -32,7 +32,7 @@ class TrainState:
         return {**self.params, **self.frozen}
 
     def checkpoint_items(self) -> tuple[dict, dict]:
-        """(params item, train_state item) for `seer_jax.train.checkpoint`."""
+        """(params item, train_state item) for `seer_jax.checkpoint`."""
         return self.full_params(), {"opt_state": self.opt_state, "step": self.step, "rng": self.rng}
 
 

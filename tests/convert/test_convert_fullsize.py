@@ -70,7 +70,7 @@ def test_full_size_conversion_under_a_minute(tmp_path):
     assert count_params({k: v for k, v in shapes.items() if k not in ("vision_encoder", "text_encoder")}) == \
         trainable - 299_136 - 112_327  # minus the dead action encoder and recon-state decoder (section 8)
     jax.tree.map(lambda a, s: np.testing.assert_equal(np.shape(a), s.shape), conv.params, shapes)
-    from seer_jax.train.checkpoint import load_checkpoint
+    from seer_jax.checkpoint import load_checkpoint
 
     p = load_checkpoint(tmp_path / "out")["params"]
     np.testing.assert_array_equal(p["backbone"]["h_23"]["attn"]["qkv"]["kernel"],

@@ -8,12 +8,12 @@ import pytest
 import torch
 
 from convert.torch_reference import small_config, torch_models
+from seer_jax.checkpoint import save_checkpoint
 from seer_jax.cli import main
 from seer_jax.config import TINY, get_preset
 from seer_jax.convert.clip import convert_clip
 from seer_jax.convert.weights import ConversionError
 from seer_jax.model.seer import param_shapes
-from seer_jax.train.checkpoint import save_checkpoint
 
 pytest.importorskip("transformers")
 

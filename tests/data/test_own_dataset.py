@@ -58,7 +58,7 @@ def test_the_spec_travels_with_the_stats_and_the_checkpoint(foreign, tiny, tmp_p
 
     from seer_jax.config import get_preset
     from seer_jax.model.seer import param_shapes
-    from seer_jax.train.checkpoint import load_checkpoint, save_checkpoint
+    from seer_jax.checkpoint import load_checkpoint, save_checkpoint
 
     it = make_iterator(tiny(datasets=(f"{foreign}@{MY_ROBOT}",), normalization="q01_q99"), batch_size=4,
                        process_index=0, process_count=1)
@@ -119,7 +119,7 @@ def test_commands_take_a_spec_file_and_stop_in_one_line_on_a_bad_one(foreign, tm
 @pytest.mark.slow  # compiles the tiny train step and the exported policy step (about a minute on 2 CPU cores)
 def test_a_foreign_set_trains_through_a_user_written_spec_into_an_export(foreign, tmp_path, monkeypatch):
     from seer_jax.serve.runtime import load_export
-    from seer_jax.train.checkpoint import load_checkpoint
+    from seer_jax.checkpoint import load_checkpoint
 
     monkeypatch.chdir(tmp_path)
     shutil.copy(MY_ROBOT, "my_robot.toml")

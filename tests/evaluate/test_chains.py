@@ -247,7 +247,7 @@ def small_checkpoint(tmp_path_factory):
 
     from seer_jax.config import get_preset
     from seer_jax.model.seer import param_shapes
-    from seer_jax.train.checkpoint import save_checkpoint
+    from seer_jax.checkpoint import save_checkpoint
 
     root = tmp_path_factory.mktemp("ckpt")
     builder = root / "data" / "playtable_demos" / "1.0.0"
@@ -295,7 +295,7 @@ def test_eval_sim_takes_its_protocol_from_the_checkpoints_eval_section(small_che
     from seer_jax.config import get_preset, override
     from seer_jax.evaluate.cli import sim_settings
     from seer_jax.model.seer import param_shapes
-    from seer_jax.train.checkpoint import save_checkpoint
+    from seer_jax.checkpoint import save_checkpoint
 
     cfg = override(get_preset("tiny"), ["eval.variant=C", "eval.chains=7", "eval.max_steps=90"])
     builder = small_checkpoint / "data" / "playtable_demos" / "1.0.0"

@@ -258,7 +258,7 @@ def test_bad_observations(params, table):
 
 
 def test_from_checkpoint(params, table, tmp_path):
-    from seer_jax.train.checkpoint import save_checkpoint
+    from seer_jax.checkpoint import save_checkpoint
 
     save_checkpoint(tmp_path / "ckpt", 7, params, CFG, norm_stats=STATS)
     obs = _obs(np.random.default_rng(2), 1)

@@ -157,7 +157,7 @@ def test_cli_random_init_export(tmp_path, capsys):
 
 
 def test_cli_exports_a_checkpoint_with_the_chosen_normaliser(params, tmp_path):
-    from seer_jax.train.checkpoint import save_checkpoint
+    from seer_jax.checkpoint import save_checkpoint
 
     droid = {"mode": "fixed", "fixed_scale": [50.0] * 3 + [20.0] * 3, "action_stats": {}}
     meta = {"datasets": [{"name": "droid", "normalization": droid}, {"name": "calvin", "normalization": STATS}]}

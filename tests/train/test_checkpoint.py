@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 from jax.sharding import NamedSharding, PartitionSpec as P
 
+from seer_jax.checkpoint import (CheckpointError, CheckpointManager, describe_checkpoint, load_checkpoint,
+                             save_checkpoint)
 from seer_jax.config import get_preset, to_dict
 from seer_jax.model.seer import count_params, split_frozen
-from seer_jax.train.checkpoint import (CheckpointError, CheckpointManager, describe_checkpoint, load_checkpoint,
-                                       save_checkpoint)
 
 from train_helpers import random_params
 

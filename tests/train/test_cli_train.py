@@ -6,9 +6,9 @@ import time
 
 import pytest
 
+from seer_jax.checkpoint import load_checkpoint
 from seer_jax.cli import main
 from seer_jax.config import get_preset, override
-from seer_jax.train.checkpoint import load_checkpoint
 from seer_jax.train.logger import RunLogger
 from seer_jax.train.loop import TrainError, resume_config, train
 from seer_jax.train.optimizer import lr_schedule

@@ -7,8 +7,8 @@ import jax
 import numpy as np
 import pytest
 
+from seer_jax.checkpoint import load_checkpoint, save_checkpoint
 from seer_jax.config import get_preset, override
-from seer_jax.train.checkpoint import load_checkpoint, save_checkpoint
 from seer_jax.train.init import InitError, check_encoder_weights, random_frozen_encoders
 from seer_jax.train.loop import TrainError, train
 

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from flax import traverse_util
 
+from seer_jax.checkpoint import load_checkpoint, save_checkpoint
 from seer_jax.config import get_preset, override
-from seer_jax.train.checkpoint import load_checkpoint, save_checkpoint
 from seer_jax.train.init import InitError, init_from
 from seer_jax.train.loop import train
 

@@ -11,8 +11,8 @@ import jax
 import numpy as np
 import pytest
 
+from seer_jax.checkpoint import CheckpointManager, load_checkpoint
 from seer_jax.config import get_preset, override
-from seer_jax.train.checkpoint import CheckpointManager, load_checkpoint
 from seer_jax.train.loop import TrainError, train
 
 from train_helpers import source_factory
@@ -79,7 +79,7 @@ def test_resume_is_exact(reference_run, tmp_path):
 CHILD = textwrap.dedent("""
     import os, signal, sys
     from seer_jax.config import get_preset, override
-    from seer_jax.train import checkpoint
+    from seer_jax import checkpoint
     from seer_jax.train.loop import train
     sys.path.insert(0, {test_dir!r})
     from test_loop import FAST

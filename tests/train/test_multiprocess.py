@@ -10,8 +10,8 @@ import jax
 import numpy as np
 import pytest
 
+from seer_jax.checkpoint import load_checkpoint
 from seer_jax.config import get_preset, override
-from seer_jax.train.checkpoint import load_checkpoint
 from seer_jax.train.loop import train
 
 ARGS = ["train.precision=fp32", "train.log_every=1", "train.checkpoint_every=3"]

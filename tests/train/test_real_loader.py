@@ -4,8 +4,8 @@ import json
 
 import pytest
 
+from seer_jax.checkpoint import load_checkpoint
 from seer_jax.config import get_preset, override
-from seer_jax.train.checkpoint import load_checkpoint
 from seer_jax.train.loop import train
 
 from test_loop import FAST

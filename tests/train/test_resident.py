@@ -7,8 +7,8 @@ import jax
 import numpy as np
 import pytest
 
+from seer_jax.checkpoint import load_checkpoint
 from seer_jax.config import get_preset, override
-from seer_jax.train.checkpoint import load_checkpoint
 from seer_jax.train.data import GlobalBatches, global_batches
 from seer_jax.train.loop import train
 from seer_jax.train import resident as res

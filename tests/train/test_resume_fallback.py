@@ -9,8 +9,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from seer_jax.checkpoint import CheckpointError, CheckpointManager, load_checkpoint, save_checkpoint
 from seer_jax.config import get_preset, override
-from seer_jax.train.checkpoint import CheckpointError, CheckpointManager, load_checkpoint, save_checkpoint
 from seer_jax.train.loop import train
 
 SYNTHETIC = ["data.datasets=synthetic", "train.precision=fp32", "train.log_every=1", "train.checkpoint_every=2",

@@ -1,5 +1,7 @@
 """Seer checkpoints on Orbax: one step directory per save, with separate items.
 
+Training and conversion write them; the policy, export, evaluation and `seer-jax info` read them.
+
 Layout (`<root>` is a run's `checkpoints/` folder; each step is written to a temporary directory and renamed
 into place when complete, so a save killed mid-way leaves the previous steps loadable):
 
