@@ -126,9 +126,9 @@ def main(argv=None) -> int:
         save("direct_speedup_p50", round(u["step_ms_p50"] / c["step_ms_p50"], 2))
 
     if "server" in sections and not over_budget("server_cached"):
-        from seer_jax.export import export_policy
+        from seer_jax.export.reader import load_export
+        from seer_jax.export.writer import export_policy
         from seer_jax.serve.client import PolicyClient
-        from seer_jax.serve.runtime import load_export
         from seer_jax.serve.server import PolicyServer
 
         report["serving_versions"] = versions()

@@ -93,15 +93,11 @@ def make_policy(name: str, env: PlayTableEnv, seed: int = 0, expert: ExpertConfi
 
 
 def load_policy(checkpoint: str, num_worlds: int, export: bool = False, **kwargs) -> Policy:
-    """A Seer policy for `num_worlds` worlds from a training checkpoint (or an export directory).
+    """A Seer policy for `num_worlds` worlds from a training checkpoint, or from an export directory (`export`)."""
+    if export:
+        from seer_jax.export.reader import load_export
 
-    Served by `seer_jax.policy`; raises a clear error when that module is not available in this build.
-    """
-    try:
-        from seer_jax.policy import Policy as SeerPolicy
-    except ImportError as e:
-        raise RuntimeError(
-            f"evaluating a checkpoint needs seer_jax.policy, which is not available yet ({e}); "
-            "use --policy expert or --policy noop meanwhile") from e
-    load = SeerPolicy.from_export if export else SeerPolicy.from_checkpoint
-    return load(checkpoint, num_worlds=num_worlds, **kwargs)
+        return load_export(checkpoint, **kwargs).policy(num_worlds)
+    from seer_jax.policy import Policy as SeerPolicy
+
+    return SeerPolicy.from_checkpoint(checkpoint, num_worlds=num_worlds, **kwargs)

@@ -1,1 +1,1 @@
-"""Serving: the export runtime (jax + numpy only), the openpi-protocol websocket server and its client."""
+"""Serving: the openpi-protocol websocket server and its client, over an export (`seer_jax.export.reader`)."""

@@ -1,5 +1,5 @@
 """`seer-jax export --checkpoint CKPT --out DIR` and `seer-jax serve --export DIR --port 8000`: write a policy
-artifact, and serve one over websockets. The parsers only: the work lives in `seer_jax.export` and
+artifact, and serve one over websockets. The parsers only: the work lives in `seer_jax.export.cli` and
 `seer_jax.serve.server` (JAX), imported when a command runs.
 """
 
@@ -20,14 +20,15 @@ def _exists(path: str | None, what: str, command: str) -> None:
 
 def export(args: argparse.Namespace) -> int:
     _exists(args.checkpoint, "checkpoint directory", "export")
-    from seer_jax.export import run as run_export
+    from seer_jax.export.cli import run as run_export
 
     return run_export(args)
 
 
 def run(args: argparse.Namespace) -> int:
     _exists(args.export, "export directory", "serve")
-    from seer_jax.serve.runtime import ExportError, load_export
+    from seer_jax.export.format import ExportError
+    from seer_jax.export.reader import load_export
     from seer_jax.serve.server import PolicyServer
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")

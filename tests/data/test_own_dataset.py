@@ -118,8 +118,8 @@ def test_commands_take_a_spec_file_and_stop_in_one_line_on_a_bad_one(foreign, tm
 
 @pytest.mark.slow  # compiles the tiny train step and the exported policy step (about a minute on 2 CPU cores)
 def test_a_foreign_set_trains_through_a_user_written_spec_into_an_export(foreign, tmp_path, monkeypatch):
-    from seer_jax.serve.runtime import load_export
     from seer_jax.checkpoint import load_checkpoint
+    from seer_jax.export.reader import load_export
 
     monkeypatch.chdir(tmp_path)
     shutil.copy(MY_ROBOT, "my_robot.toml")

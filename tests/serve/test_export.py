@@ -13,9 +13,10 @@ import pytest
 
 from seer_jax.cli import main as cli_main
 from seer_jax.config import get_preset
-from seer_jax.export import export_policy
+from seer_jax.export.format import ExportError
+from seer_jax.export.reader import load_export
+from seer_jax.export.writer import export_policy
 from seer_jax.policy import Policy
-from seer_jax.serve.runtime import ExportError, load_export
 
 CFG = get_preset("tiny")
 M = CFG.model
@@ -56,7 +57,7 @@ def _run(policy, episode, reset_at):
 RUNNER = textwrap.dedent("""
     import json, sys
     import numpy as np
-    from seer_jax.serve.runtime import load_export
+    from seer_jax.export.reader import load_export
     export_dir, data, out = sys.argv[1:]
     z = np.load(data)
     export = load_export(export_dir)
@@ -94,7 +95,7 @@ def test_round_trip_in_a_fresh_process(params, table, tmp_path):
                           capture_output=True, text=True, timeout=240, env=env)
     assert proc.returncode == 0, proc.stderr[-3000:]
     modules = json.loads(proc.stdout.strip().splitlines()[-1])
-    assert "seer_jax.serve.runtime" in modules
+    assert "seer_jax.export.reader" in modules
     assert not [m for m in modules if m.startswith(("seer_jax.model", "flax"))], modules
     got = np.load(tmp_path / "o.npz")
     for key, actions in want.items():
@@ -117,7 +118,7 @@ def test_bf16_export_matches_the_bf16_flax_policy(params, table, tmp_path):
 def test_camera_size_is_part_of_the_export(params, table, tmp_path):
     out = export_policy(params, CFG, tmp_path / "e", instruction_features=table,
                         camera_shapes={"rgb_static": (48, 64), "rgb_gripper": (40, 40)})
-    policy = Policy.from_export(out)
+    policy = load_export(out).policy()
     obs = _episode(1, 1)[0]
     with pytest.raises(ValueError, match=r"rgb_static must be uint8 \(1, 48, 64, 3\)"):
         policy.step(obs)
@@ -153,7 +154,7 @@ def test_cli_random_init_export(tmp_path, capsys):
     assert "exported tiny" in capsys.readouterr().out
     with pytest.raises(SystemExit, match="not empty"):
         cli_main(["export", "--preset", "tiny", "--random-init", "--out", str(out)])
-    assert Policy.from_export(out, 2).step(_episode(2, 1)[0]).shape == (2, 7)
+    assert load_export(out).policy(2).step(_episode(2, 1)[0]).shape == (2, 7)
 
 
 def test_cli_exports_a_checkpoint_with_the_chosen_normaliser(params, tmp_path):

@@ -11,10 +11,10 @@ from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
 from seer_jax.config import get_preset
-from seer_jax.export import export_policy
+from seer_jax.export.reader import load_export
+from seer_jax.export.writer import export_policy
 from seer_jax.serve import wire
 from seer_jax.serve.client import PolicyClient, ServerError
-from seer_jax.serve.runtime import load_export
 from seer_jax.serve.server import PolicyServer
 
 CFG = get_preset("tiny")

@@ -1,24 +1,7 @@
-"""`seer-jax export`: a self-contained policy artifact that runs with jax and numpy only.
-
-  seer-jax export --checkpoint CKPT [--step N] --out DIR [--bf16] [--batch-size N] [--instructions FILE]
-  seer-jax export --preset NAME --random-init [--seed S] --out DIR [...]
-
-Layout of DIR (`seer_jax.serve.runtime.load_export` reads it; docs/serving.md describes it):
-  manifest.json        format, versions, source, batch sizes, camera shapes, execution mode, param dtype
-  config.json          the full seer_jax config (`seer_jax.config.to_json`)
-  norm_stats.json      the checkpoint's action normalisation stats (null: identity; manifest norm_dataset
-                       names the dataset used when they describe several)
-  params.npz           the parameter tree, keys joined by "/"; bfloat16 leaves stored as their uint16 bits
-  step_b{B}.jaxexport  `jax.export`-serialised StableHLO of the cached-history control step
-                       step(params, norm, cache, inputs) -> (outputs, cache), one per batch size B
-  text_encoder.jaxexport  text(params, token_ids (1, 77) int32) -> CLIP text features (1, E)
-  tokenizer/           the CLIP BPE file, when one is available (the checkpoint's or the installed one)
-  instructions.npz     texts (M,) and their precomputed CLIP features (M, E), from --instructions
-"""
+"""Write the export (`seer_jax.export.format`) of a parameter tree and its config."""
 
 from __future__ import annotations
 
-import argparse
 import datetime as _dt
 import json
 from pathlib import Path
@@ -30,24 +13,9 @@ import numpy as np
 
 import seer_jax
 from seer_jax.bench import source_commit
-from seer_jax.cli import preset_config, refuse_overrides
 from seer_jax.config import Config, to_json
-from seer_jax.policy import init_cache, jitted_step, jitted_text, norm_arrays, warn_if_no_stats
-from seer_jax.serve.runtime import FORMAT
-
-
-def flatten_params(params, bf16: bool = False) -> tuple[dict[str, np.ndarray], str]:
-    """{"a/b/kernel": array} of the tree, floating leaves cast to bfloat16 (stored as uint16 bits) with `bf16`."""
-    flat = {}
-    for path, leaf in jax.tree_util.tree_flatten_with_path(params)[0]:
-        key = "/".join(str(p.key) for p in path)
-        x = np.asarray(leaf)
-        if bf16 and np.issubdtype(x.dtype, np.floating):
-            x = np.asarray(jnp.asarray(x, jnp.bfloat16)).view(np.uint16)
-        elif x.dtype == jnp.bfloat16:
-            raise ValueError(f"parameter {key} is already bfloat16; pass bf16=True to store a bfloat16 export")
-        flat[key] = x
-    return flat, ("bfloat16" if bf16 else "float32")
+from seer_jax.export.format import FORMAT, flatten_params, step_file
+from seer_jax.policy import init_cache, jitted_step, jitted_text, norm_arrays
 
 
 def _abstract(tree):
@@ -108,7 +76,7 @@ def export_policy(params, config: Config, out_dir, *, norm_stats: Mapping | None
     for b in sizes:
         exported = jax.export.export(step, **kw)(p_spec, n_spec, _abstract(init_cache(m, b)),
                                                  _inputs_spec(config, b, cams))
-        files[f"step_b{b}"] = f"step_b{b}.jaxexport"
+        files[f"step_b{b}"] = step_file(b)
         (out / files[f"step_b{b}"]).write_bytes(exported.serialize())
     tokens_spec = jax.ShapeDtypeStruct((1, m.text_context), jnp.int32)
     text_export = jax.export.export(jitted_text(m), **kw)(p_spec, tokens_spec)
@@ -149,68 +117,3 @@ def export_policy(params, config: Config, out_dir, *, norm_stats: Mapping | None
     }
     (out / "manifest.json").write_text(json.dumps(manifest, indent=2))
     return out
-
-
-def _tokenizer_source(checkpoint: str | None) -> Path | None:
-    """The BPE vocabulary to ship: the checkpoint's `tokenizer/`, else the installed one; None when none is found."""
-    from seer_jax.model.tokenizer import TokenizerError, find_vocab
-
-    if checkpoint is not None:
-        for candidate in (Path(checkpoint) / "tokenizer", Path(checkpoint).parent / "tokenizer"):
-            if candidate.is_dir():
-                return candidate
-    try:
-        return find_vocab()
-    except TokenizerError:
-        return None
-
-
-def run(args: argparse.Namespace) -> int:
-    if bool(args.checkpoint) == bool(args.preset):
-        raise SystemExit("seer-jax export: give exactly one of --checkpoint CKPT and --preset NAME --random-init")
-    cams = {}
-    if args.camera_size:
-        if len(args.camera_size) not in (2, 4):
-            raise SystemExit("seer-jax export: --camera-size takes H W (both views) or H W H' W' (static, gripper)")
-        size = args.camera_size
-        cams = {"rgb_static": tuple(size[:2]), "rgb_gripper": tuple(size[2:] or size)}
-    instructions = []
-    if args.instructions:
-        try:
-            instructions = [t.strip() for t in Path(args.instructions).read_text().splitlines() if t.strip()]
-        except OSError as e:
-            raise SystemExit(f"seer-jax export: cannot read --instructions: {e}")
-    if args.preset:
-        if not args.random_init:
-            raise SystemExit("seer-jax export: --preset needs --random-init (untrained weights, for testing a setup)")
-        from seer_jax.model.seer import init_params
-
-        config = preset_config(args.preset, args.overrides, "export")
-        params, norm_stats = init_params(config.model, jax.random.key(args.seed)), None
-        source = {"preset": args.preset, "random_init": True, "seed": args.seed}
-    else:
-        from seer_jax.checkpoint import CheckpointError, load_checkpoint
-
-        refuse_overrides(args, "export")
-        try:
-            ckpt = load_checkpoint(args.checkpoint, args.step)
-        except CheckpointError as e:
-            raise SystemExit(f"seer-jax export: {e}")
-        params, config, norm_stats = ckpt["params"], ckpt["config"], ckpt["norm_stats"]
-        warn_if_no_stats(config, norm_stats, args.checkpoint)
-        source = {"checkpoint": str(Path(args.checkpoint).absolute()), "step": ckpt["step"]}
-    tokenizer = _tokenizer_source(args.checkpoint)
-    try:
-        out = export_policy(params, config, args.out, norm_stats=norm_stats, norm_dataset=args.dataset,
-                            batch_sizes=[1, *args.batch_size],
-                            bf16=args.bf16, camera_shapes=cams, instructions=instructions,
-                            temporal_ensembling=args.temporal_ensembling, ensembling_temp=args.ensembling_temp,
-                            platforms=args.platforms.split(",") if args.platforms else None,
-                            tokenizer_source=tokenizer, source=source)
-    except (ValueError, FileExistsError) as e:
-        raise SystemExit(f"seer-jax export: {e}")
-    manifest = json.loads((out / "manifest.json").read_text())
-    print(f"exported {config.name} to {out}: batch sizes {manifest['batch_sizes']}, params {manifest['param_dtype']}, "
-          f"{'temporal ensembling' if manifest['temporal_ensembling'] else 'first action'}, "
-          f"tokenizer {'yes' if tokenizer else 'no'}, {len(set(instructions))} precomputed instructions")
-    return 0

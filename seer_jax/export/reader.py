@@ -1,8 +1,8 @@
-"""Run a `seer-jax export` directory with jax and numpy only (no Flax, no `seer_jax.model`).
+"""Run an export directory (`seer_jax.export.format`) with jax and numpy only (no Flax, no `seer_jax.model`).
 
   export = load_export("DIR")
   policy = export.policy(num_worlds=1)          # a seer_jax.policy.Policy running the exported StableHLO
-  policy.reset(); actions = policy.step(obs)     # obs as in seer_jax.policy
+  policy.reset(); actions = policy.step(obs)     # obs as in seer_jax.policy.observation
 
 The step and text encoder come from `jax.export.deserialize`; parameters are read from `params.npz` once
 and shared by every policy made from the same `Export` (a server makes one per connection). Instruction
@@ -21,29 +21,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from seer_jax.config import from_dict
+from seer_jax.export.format import FORMAT, ExportError, read_params, step_file
 from seer_jax.policy import InstructionEncoder, Policy, dataset_entry, init_cache, norm_arrays
-
-FORMAT = "seer-jax-export/1"
-
-
-class ExportError(RuntimeError):
-    """An export directory is missing a file or is of another format."""
-
-
-def read_params(path: Path, param_dtype: str) -> dict:
-    """params.npz ("/"-joined keys) -> the nested parameter dict of numpy arrays."""
-    tree: dict = {}
-    with np.load(path) as z:
-        for key in z.files:
-            x = z[key]
-            if param_dtype == "bfloat16" and x.dtype == np.uint16:
-                x = x.view(jnp.bfloat16)
-            node = tree
-            *parents, leaf = key.split("/")
-            for p in parents:
-                node = node.setdefault(p, {})
-            node[leaf] = x
-    return tree
 
 
 def _load_tokenizer(directory: Path) -> Callable:
@@ -108,7 +87,7 @@ class Export:
             if n not in self.batch_sizes:
                 raise ExportError(f"{self.directory} has steps for batch sizes {self.batch_sizes}, not {n} "
                                   f"(re-export with --batch-size {n})")
-            exported = jax.export.deserialize(bytearray((self.directory / f"step_b{n}.jaxexport").read_bytes()))
+            exported = jax.export.deserialize(bytearray((self.directory / step_file(n)).read_bytes()))
             (_, _, cache_avals, _), _ = jax.tree.unflatten(exported.in_tree, exported.in_avals)
             want = jax.tree.map(lambda x: (x.shape, x.dtype), init_cache(self.config.model, n))
             if jax.tree.map(lambda a: (a.shape, a.dtype), cache_avals) != want:
