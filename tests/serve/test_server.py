@@ -1,4 +1,5 @@
-"""The websocket server on loopback: protocol, episodes, openpi's client, bad messages, concurrency."""
+"""The websocket server on loopback: protocol, episodes, served == direct policy, openpi's client, bad messages,
+concurrency."""
 
 import threading
 import time
@@ -13,6 +14,7 @@ from websockets.sync.client import connect
 from seer_jax.config import get_preset
 from seer_jax.export.reader import load_export
 from seer_jax.export.writer import export_policy
+from seer_jax.policy import Policy
 from seer_jax.serve import wire
 from seer_jax.serve.client import PolicyClient, ServerError
 from seer_jax.serve.server import PolicyServer
@@ -72,6 +74,35 @@ def test_server_steps_equal_the_policy_and_reset_starts_an_episode(server, expor
             assert reply["episode_step"] == (t + 1 if t < 4 else t - 3)
             assert reply["server_timing"]["infer_ms"] > 0
             assert reply["actions"].dtype == np.float32 and reply["actions"][6] in (-1.0, 1.0)
+
+
+def test_served_actions_equal_the_direct_policy(tiny_params, tiny_table, tmp_path):
+    """Raw camera frames (not the model's size) through export, wire, protocol and server give the actions of a
+    Flax `Policy` built from the same params."""
+    cams = {"rgb_static": (48, 64), "rgb_gripper": (40, 40)}
+    export = load_export(export_policy(tiny_params, CFG, tmp_path / "export", instruction_features=tiny_table,
+                                       temporal_ensembling=True, camera_shapes=cams), tokenizer=None)
+    direct = Policy.from_params(tiny_params, CFG, instruction_features=tiny_table, temporal_ensembling=True,
+                                tokenizer=None, image_shapes=cams)
+    rng = np.random.default_rng(3)
+    srv = PolicyServer(lambda: export.policy(1), HOST, 0).start()
+    try:
+        with PolicyClient(HOST, srv.port) as client:
+            for t in range(6):
+                obs = {"rgb_static": rng.integers(0, 256, (*cams["rgb_static"], 3), dtype=np.uint8),
+                       "rgb_gripper": rng.integers(0, 256, (*cams["rgb_gripper"], 3), dtype=np.uint8),
+                       "state": rng.normal(size=7).astype(np.float32),
+                       "prompt": ["open the drawer", "push the block"][t // 4]}
+                if t == 4:
+                    client.reset()
+                    direct.reset()
+                reply = client.infer(obs)
+                want = direct.infer({"rgb_static": obs["rgb_static"][None], "rgb_gripper": obs["rgb_gripper"][None],
+                                     "state": obs["state"][None], "instruction": [obs["prompt"]]})
+                np.testing.assert_allclose(reply["actions"], want["actions"][0], atol=1e-5, err_msg=f"step {t}")
+                np.testing.assert_allclose(reply["action_chunk"], want["chunk"][0], atol=1e-5, err_msg=f"step {t}")
+    finally:
+        srv.stop()
 
 
 def test_openpi_client_drives_the_server(server):
