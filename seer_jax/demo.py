@@ -82,10 +82,10 @@ def foresight_figure(ckpt_dir: Path, cfg, out: Path) -> Path:
     from PIL import Image
 
     from data_pipelines.loader import make_iterator
+    from seer_jax.checkpoint import load_checkpoint
     from seer_jax.losses import model_inputs
     from seer_jax.model.seer import Seer
     from seer_jax.model.tokenizer import load_tokenizer
-    from seer_jax.checkpoint import load_checkpoint
     from seer_jax.train.panels import foresight_panel
 
     loaded = load_checkpoint(ckpt_dir)

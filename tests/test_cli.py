@@ -242,9 +242,9 @@ def test_info_prints_the_config_stored_in_a_checkpoint(tmp_path, capsys):
     import jax
     import numpy as np
 
+    from seer_jax.checkpoint import save_checkpoint
     from seer_jax.config import get_preset, override, to_dict
     from seer_jax.model.seer import param_shapes
-    from seer_jax.checkpoint import save_checkpoint
 
     cfg = override(get_preset("tiny"), ["train.lr=2e-4", "model.seq_len=3"])
     params = jax.tree.map(lambda s: np.zeros(s.shape, s.dtype), param_shapes(cfg.model))

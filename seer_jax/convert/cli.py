@@ -42,8 +42,8 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
-    from seer_jax.convert.weights import ConversionError
     from seer_jax.checkpoint import CheckpointError
+    from seer_jax.convert.weights import ConversionError
 
     try:
         return _run(args)

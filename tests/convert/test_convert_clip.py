@@ -98,8 +98,8 @@ def test_hf_clip_dir_parity(hf_clip_dir, ids):
 
 
 def test_cli_saves_tokenizer_beside_the_checkpoint(hf_clip_dir, tmp_path):
-    from seer_jax.cli import main
     from seer_jax.checkpoint import load_checkpoint
+    from seer_jax.cli import main
 
     out = tmp_path / "out"
     assert main(["convert", "clip", str(hf_clip_dir[1]), str(out), "--preset", "tiny"]) == 0

@@ -101,8 +101,8 @@ def test_hf_default_eps_is_noted(tmp_path):
 
 
 def test_cli_writes_a_checkpoint(write_pth, tmp_path, capsys):
-    from seer_jax.cli import main
     from seer_jax.checkpoint import describe_checkpoint, load_checkpoint
+    from seer_jax.cli import main
 
     out = tmp_path / "out"
     assert main(["convert", "mae", str(write_pth()), str(out), "--preset", "tiny", "--set", "model.vit_heads=4"]) == 0

@@ -207,8 +207,8 @@ def test_missing_encoders_and_wrong_kinds(sources):
 
 
 def test_cli_with_converted_encoders(sources, converted, tmp_path, capsys):
-    from seer_jax.cli import main
     from seer_jax.checkpoint import describe_checkpoint, load_checkpoint
+    from seer_jax.cli import main
 
     d = sources["dir"]
     assert main(["convert", "mae", str(d / "mae.pth"), str(tmp_path / "mae"), "--preset", "tiny", *SETS]) == 0

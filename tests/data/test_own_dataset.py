@@ -56,9 +56,9 @@ def test_the_foreign_set_standardizes_as_its_schema_says(foreign):
 def test_the_spec_travels_with_the_stats_and_the_checkpoint(foreign, tiny, tmp_path):
     import jax
 
+    from seer_jax.checkpoint import load_checkpoint, save_checkpoint
     from seer_jax.config import get_preset
     from seer_jax.model.seer import param_shapes
-    from seer_jax.checkpoint import load_checkpoint, save_checkpoint
 
     it = make_iterator(tiny(datasets=(f"{foreign}@{MY_ROBOT}",), normalization="q01_q99"), batch_size=4,
                        process_index=0, process_count=1)

@@ -245,9 +245,9 @@ def small_checkpoint(tmp_path_factory):
     """A `tiny` checkpoint at 32 px whose data metadata names a build-sim data set of 8 tasks on B, A, C."""
     import jax
 
+    from seer_jax.checkpoint import save_checkpoint
     from seer_jax.config import get_preset
     from seer_jax.model.seer import param_shapes
-    from seer_jax.checkpoint import save_checkpoint
 
     root = tmp_path_factory.mktemp("ckpt")
     builder = root / "data" / "playtable_demos" / "1.0.0"
@@ -292,10 +292,10 @@ def test_eval_sim_defaults_come_from_the_checkpoint(small_checkpoint):
 def test_eval_sim_takes_its_protocol_from_the_checkpoints_eval_section(small_checkpoint):
     import jax
 
+    from seer_jax.checkpoint import save_checkpoint
     from seer_jax.config import get_preset, override
     from seer_jax.evaluate.cli import sim_settings
     from seer_jax.model.seer import param_shapes
-    from seer_jax.checkpoint import save_checkpoint
 
     cfg = override(get_preset("tiny"), ["eval.variant=C", "eval.chains=7", "eval.max_steps=90"])
     builder = small_checkpoint / "data" / "playtable_demos" / "1.0.0"

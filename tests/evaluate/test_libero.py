@@ -133,9 +133,9 @@ def test_cli_runs_a_seer_checkpoint(tmp_path):
 
     import jax
 
+    from seer_jax.checkpoint import save_checkpoint
     from seer_jax.config import get_preset
     from seer_jax.model.seer import init_params
-    from seer_jax.checkpoint import save_checkpoint
 
     cfg = get_preset("tiny")
     cfg = replace(cfg, model=replace(cfg.model, gripper_width=True))
