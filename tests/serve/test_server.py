@@ -38,10 +38,18 @@ def server(export):
     srv.stop()
 
 
-def _obs(rng, prompt="open the drawer"):
-    return {"rgb_static": rng.integers(0, 256, (S, S, 3), dtype=np.uint8),
-            "rgb_gripper": rng.integers(0, 256, (S, S, 3), dtype=np.uint8),
+def _obs(rng, prompt="open the drawer", cams=None):
+    """One world's observation as a client sends it; `cams` {"rgb_static": (H, W), ...}, default S x S."""
+    cams = cams or {"rgb_static": (S, S), "rgb_gripper": (S, S)}
+    return {"rgb_static": rng.integers(0, 256, (*cams["rgb_static"], 3), dtype=np.uint8),
+            "rgb_gripper": rng.integers(0, 256, (*cams["rgb_gripper"], 3), dtype=np.uint8),
             "state": rng.normal(size=7).astype(np.float32), "prompt": prompt}
+
+
+def _batch(obs):
+    """A client's observation as the one-world batch a `Policy` steps on."""
+    return {"rgb_static": obs["rgb_static"][None], "rgb_gripper": obs["rgb_gripper"][None],
+            "state": obs["state"][None], "instruction": [obs["prompt"]]}
 
 
 def test_metadata_describes_the_request(server):
@@ -67,8 +75,7 @@ def test_server_steps_equal_the_policy_and_reset_starts_an_episode(server, expor
                 client.reset()
                 local.reset()
             reply = client.infer(obs)
-            want = local.infer({"rgb_static": obs["rgb_static"][None], "rgb_gripper": obs["rgb_gripper"][None],
-                                "state": obs["state"][None], "instruction": [obs["prompt"]]})
+            want = local.infer(_batch(obs))
             np.testing.assert_allclose(reply["actions"], want["actions"][0], atol=1e-6)
             np.testing.assert_allclose(reply["action_chunk"], want["chunk"][0], atol=1e-6)
             assert reply["episode_step"] == (t + 1 if t < 4 else t - 3)
@@ -89,16 +96,12 @@ def test_served_actions_equal_the_direct_policy(tiny_params, tiny_table, tmp_pat
     try:
         with PolicyClient(HOST, srv.port) as client:
             for t in range(6):
-                obs = {"rgb_static": rng.integers(0, 256, (*cams["rgb_static"], 3), dtype=np.uint8),
-                       "rgb_gripper": rng.integers(0, 256, (*cams["rgb_gripper"], 3), dtype=np.uint8),
-                       "state": rng.normal(size=7).astype(np.float32),
-                       "prompt": ["open the drawer", "push the block"][t // 4]}
+                obs = _obs(rng, ["open the drawer", "push the block"][t // 4], cams)
                 if t == 4:
                     client.reset()
                     direct.reset()
                 reply = client.infer(obs)
-                want = direct.infer({"rgb_static": obs["rgb_static"][None], "rgb_gripper": obs["rgb_gripper"][None],
-                                     "state": obs["state"][None], "instruction": [obs["prompt"]]})
+                want = direct.infer(_batch(obs))
                 np.testing.assert_allclose(reply["actions"], want["actions"][0], atol=1e-5, err_msg=f"step {t}")
                 np.testing.assert_allclose(reply["action_chunk"], want["chunk"][0], atol=1e-5, err_msg=f"step {t}")
     finally:
