@@ -1,4 +1,5 @@
-"""The websocket server on loopback: protocol, episodes, openpi's client, bad messages, concurrency."""
+"""The websocket server on loopback: protocol, episodes, served == direct policy, openpi's client, bad messages,
+concurrency."""
 
 import threading
 import time
@@ -11,10 +12,11 @@ from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
 from seer_jax.config import get_preset
-from seer_jax.export import export_policy
+from seer_jax.export.reader import load_export
+from seer_jax.export.writer import export_policy
+from seer_jax.policy import Policy
 from seer_jax.serve import wire
 from seer_jax.serve.client import PolicyClient, ServerError
-from seer_jax.serve.runtime import load_export
 from seer_jax.serve.server import PolicyServer
 
 CFG = get_preset("tiny")
@@ -36,10 +38,18 @@ def server(export):
     srv.stop()
 
 
-def _obs(rng, prompt="open the drawer"):
-    return {"rgb_static": rng.integers(0, 256, (S, S, 3), dtype=np.uint8),
-            "rgb_gripper": rng.integers(0, 256, (S, S, 3), dtype=np.uint8),
+def _obs(rng, prompt="open the drawer", cams=None):
+    """One world's observation as a client sends it; `cams` {"rgb_static": (H, W), ...}, default S x S."""
+    cams = cams or {"rgb_static": (S, S), "rgb_gripper": (S, S)}
+    return {"rgb_static": rng.integers(0, 256, (*cams["rgb_static"], 3), dtype=np.uint8),
+            "rgb_gripper": rng.integers(0, 256, (*cams["rgb_gripper"], 3), dtype=np.uint8),
             "state": rng.normal(size=7).astype(np.float32), "prompt": prompt}
+
+
+def _batch(obs):
+    """A client's observation as the one-world batch a `Policy` steps on."""
+    return {"rgb_static": obs["rgb_static"][None], "rgb_gripper": obs["rgb_gripper"][None],
+            "state": obs["state"][None], "instruction": [obs["prompt"]]}
 
 
 def test_metadata_describes_the_request(server):
@@ -65,13 +75,37 @@ def test_server_steps_equal_the_policy_and_reset_starts_an_episode(server, expor
                 client.reset()
                 local.reset()
             reply = client.infer(obs)
-            want = local.infer({"rgb_static": obs["rgb_static"][None], "rgb_gripper": obs["rgb_gripper"][None],
-                                "state": obs["state"][None], "instruction": [obs["prompt"]]})
+            want = local.infer(_batch(obs))
             np.testing.assert_allclose(reply["actions"], want["actions"][0], atol=1e-6)
             np.testing.assert_allclose(reply["action_chunk"], want["chunk"][0], atol=1e-6)
             assert reply["episode_step"] == (t + 1 if t < 4 else t - 3)
             assert reply["server_timing"]["infer_ms"] > 0
             assert reply["actions"].dtype == np.float32 and reply["actions"][6] in (-1.0, 1.0)
+
+
+def test_served_actions_equal_the_direct_policy(tiny_params, tiny_table, tmp_path):
+    """Raw camera frames (not the model's size) through export, wire, protocol and server give the actions of a
+    Flax `Policy` built from the same params."""
+    cams = {"rgb_static": (48, 64), "rgb_gripper": (40, 40)}
+    export = load_export(export_policy(tiny_params, CFG, tmp_path / "export", instruction_features=tiny_table,
+                                       temporal_ensembling=True, camera_shapes=cams), tokenizer=None)
+    direct = Policy.from_params(tiny_params, CFG, instruction_features=tiny_table, temporal_ensembling=True,
+                                tokenizer=None, image_shapes=cams)
+    rng = np.random.default_rng(3)
+    srv = PolicyServer(lambda: export.policy(1), HOST, 0).start()
+    try:
+        with PolicyClient(HOST, srv.port) as client:
+            for t in range(6):
+                obs = _obs(rng, ["open the drawer", "push the block"][t // 4], cams)
+                if t == 4:
+                    client.reset()
+                    direct.reset()
+                reply = client.infer(obs)
+                want = direct.infer(_batch(obs))
+                np.testing.assert_allclose(reply["actions"], want["actions"][0], atol=1e-5, err_msg=f"step {t}")
+                np.testing.assert_allclose(reply["action_chunk"], want["chunk"][0], atol=1e-5, err_msg=f"step {t}")
+    finally:
+        srv.stop()
 
 
 def test_openpi_client_drives_the_server(server):
