@@ -29,7 +29,7 @@ def variant_runs(evaluation: dict) -> list[dict]:
 
 
 def main(argv=None) -> int:
-    from seer_jax.bench import environment
+    from seer_jax.provenance import environment
     from seer_jax.config import from_json, to_dict
 
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)

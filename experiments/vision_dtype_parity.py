@@ -12,7 +12,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from seer_jax.bench import environment
+from seer_jax.provenance import environment
 from seer_jax.config import VISION_GELU, get_preset
 from seer_jax.model.vit import MAEViT
 

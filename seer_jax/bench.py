@@ -5,10 +5,8 @@ from __future__ import annotations
 
 import json
 import os
-import platform
 import re
 import statistics
-import subprocess
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -20,44 +18,10 @@ import numpy as np
 from seer_jax.cli import preset_config
 from seer_jax.config import Config, to_dict
 from seer_jax.device_profile import seer_module, trace_calls
+from seer_jax.provenance import environment
 
-# bf16 dense matrix peak used for MFU, TFLOP/s. The H100/H200 figure is the one the performance issue uses
-# (what these cards sustain on large bf16 matmuls); pass --peak-tflops to use another.
+# The bf16 dense-matmul peak (TFLOP/s) that MFU divides by, per card; pass --peak-tflops to use another.
 PEAK_TFLOPS = {"H100": 790.0, "H200": 790.0}
-
-
-def source_commit() -> tuple[str, bool]:
-    """(commit, dirty) of the code that runs. A copy of the tree made elsewhere (the GPU machine's) may carry
-    no .git, or a stale one: the commit it was made from, passed in as SEER_JAX_COMMIT, wins."""
-    commit = os.environ.get("SEER_JAX_COMMIT")
-    if commit:
-        return commit, False
-    here = Path(__file__).resolve().parent
-    try:
-        commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True,
-                                cwd=here, timeout=10).stdout.strip()
-        dirty = bool(subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
-                                    capture_output=True, text=True, cwd=here, timeout=10).stdout.strip())
-    except (OSError, subprocess.SubprocessError):
-        return "unknown", False
-    return commit, dirty
-
-
-def environment() -> dict:
-    """Device, versions and commit for a results JSON."""
-    import flax
-    import optax
-
-    dev = jax.devices()[0]
-    commit, dirty = source_commit()
-    return {
-        "device": getattr(dev, "device_kind", dev.platform), "platform": dev.platform,
-        "num_devices": jax.device_count(), "num_processes": jax.process_count(),
-        "jax": jax.__version__, "flax": flax.__version__, "optax": optax.__version__,
-        "python": platform.python_version(), "commit": commit, "dirty": dirty,
-        "xla_flags": os.environ.get("XLA_FLAGS", ""),
-        "time": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-    }
 
 
 def peak_memory_bytes() -> int | None:

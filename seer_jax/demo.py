@@ -207,7 +207,7 @@ def write_report(out: Path, summary: dict) -> Path:
 def run(args: argparse.Namespace) -> int:
     import jax
 
-    from seer_jax.bench import environment
+    from seer_jax.provenance import environment
     from seer_jax.envs.build_data import build_dataset
     from seer_jax.envs.env import get_env
     from seer_jax.envs.render import RendererUnavailable, select_backend

@@ -29,7 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import seer_jax
-from seer_jax.bench import source_commit
+from seer_jax.provenance import source_commit
 from seer_jax.cli import preset_config, refuse_overrides
 from seer_jax.config import Config, to_json
 from seer_jax.policy import init_cache, jitted_step, jitted_text, norm_arrays, warn_if_no_stats

@@ -132,7 +132,7 @@ def test_bench_flops_cli(tmp_path, capsys):
 
 def test_environment_takes_the_commit_passed_in(monkeypatch):
     """A copy made elsewhere (the GPU machine's) may hold a stale .git: SEER_JAX_COMMIT wins over it."""
-    from seer_jax.bench import environment
+    from seer_jax.provenance import environment
 
     monkeypatch.setenv("SEER_JAX_COMMIT", "0123abc")
     env = environment()

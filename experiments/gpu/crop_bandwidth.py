@@ -122,7 +122,7 @@ def main(argv=None) -> int:
             for w in workers:
                 results[name].append(rate(dst, pool, args.batch, args.length, w, args.passes, mode))
                 print(name, json.dumps(results[name][-1]), flush=True)
-    from seer_jax.bench import source_commit  # imports JAX, which must not be loaded before the forks
+    from seer_jax.provenance import source_commit  # imports JAX, which must not be loaded before the forks
 
     commit, dirty = source_commit()
     report = {"benchmark": "crop_bandwidth", "cpu_count": cpus, "platform": platform.platform(),

@@ -26,7 +26,7 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from seer_jax import bench  # noqa: E402
+from seer_jax import bench, provenance  # noqa: E402
 from seer_jax.model import layers, vit  # noqa: E402
 
 
@@ -80,7 +80,7 @@ def main(argv=None) -> int:
     results["round_trip_fp8"], _ = measure(params, x, True, ref)
     vit.fp8_dot_general = explicit_fp8_dot_general  # what MAEViT(fp8=True) calls
     results["explicit_fp8_operands"], _ = measure(params, x, True, ref)
-    report = {"benchmark": "fp8_gemms", **bench.environment(),
+    report = {"benchmark": "fp8_gemms", **provenance.environment(),
               "config": {"model": "MAEViT ViT-B/16", "image_size": 224, "frames": args.frames, "dtype": "bfloat16"},
               "results": results}
     with open(args.out, "w") as f:

@@ -25,7 +25,7 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from seer_jax import bench  # noqa: E402
+from seer_jax import bench, provenance  # noqa: E402
 from seer_jax.model import layers, vit  # noqa: E402
 
 from fp8_gemms import time_forward  # noqa: E402  (experiments/gpu, beside this file)
@@ -63,7 +63,7 @@ def main(argv=None) -> int:
     rows["cudnn_odd_length"], _ = measure(params, x, "cudnn", ref, args.steps)
     rows["cudnn_odd_length_tanh_gelu"], _ = measure(params, x, "cudnn", ref, args.steps, "gelu_tanh")
     layers.even_length_attention = padded
-    report = {"benchmark": "mae_attention", **bench.environment(),
+    report = {"benchmark": "mae_attention", **provenance.environment(),
               "config": {"model": "MAEViT ViT-B/16", "image_size": s, "frames": args.frames, "dtype": "bfloat16",
                          "tokens": 1 + (s // 16) ** 2, "steps": args.steps},
               "runs": rows}

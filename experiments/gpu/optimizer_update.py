@@ -27,10 +27,11 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from seer_jax.bench import device_ops, environment, profile, step_stats, time_steps
+from seer_jax.bench import device_ops, profile, step_stats, time_steps
 from seer_jax.config import get_preset, override, to_dict
 from seer_jax.model.seer import init_params, split_frozen
 from seer_jax.train.optimizer import make_optimizer
+from seer_jax.provenance import environment
 
 
 def variants(tcfg) -> dict[str, optax.GradientTransformation]:

@@ -98,7 +98,7 @@ def main() -> int:
     out.parent.mkdir(parents=True, exist_ok=True)
     import mujoco
 
-    from seer_jax.bench import source_commit
+    from seer_jax.provenance import source_commit
     from seer_jax.envs.env import PlayTableEnv
     from seer_jax.envs.render import warp_available
     from seer_jax.envs.scene import SUBSTEPS, TIMESTEP

@@ -28,10 +28,11 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from seer_jax.bench import bench_infer, environment, observations, step_stats, time_steps
+from seer_jax.bench import bench_infer, observations, step_stats, time_steps
 from seer_jax.config import get_preset, override, to_dict
 from seer_jax.model.seer import init_params
 from seer_jax.policy import Policy
+from seer_jax.provenance import environment
 
 PROMPT = "open the drawer"
 # Settings that may shorten the B=1 step without changing its weights.

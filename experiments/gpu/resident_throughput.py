@@ -131,7 +131,7 @@ def main(argv=None) -> int:
 
     from dataclasses import replace
 
-    from seer_jax.bench import environment
+    from seer_jax.provenance import environment
     from seer_jax.config import get_preset, override, to_dict
 
     cfg = get_preset(args.preset)

@@ -26,12 +26,13 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from seer_jax.bench import counted_flops, environment, step_stats, time_steps
+from seer_jax.bench import counted_flops, step_stats, time_steps
 from seer_jax.config import get_preset, override, to_dict
 from seer_jax.model import attention_mask
 from seer_jax.model.seer import Seer, init_params, split_frozen
 from seer_jax.train.optimizer import make_optimizer
 from seer_jax.train.state import training_model_config
+from seer_jax.provenance import environment
 
 
 def cpu_flops(fn, *args) -> float | None:

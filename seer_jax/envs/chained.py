@@ -264,7 +264,7 @@ def main(argv=None) -> int:
     p.add_argument("--expert-noise", type=float, default=0.0, help="std of the experts' action noise (build-sim: 0.05)")
     p.add_argument("--json", required=True, help="where to write the results")
     args = p.parse_args(argv)
-    from seer_jax.bench import environment
+    from seer_jax.provenance import environment
 
     provenance = {**environment(), "mujoco": __import__("mujoco").__version__, "dirty_files": _dirty_files()}
     r = measure_starts(args.variant, args.tasks.split(","), args.per_task, args.chains, args.chain_length, args.seed,

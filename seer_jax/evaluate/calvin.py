@@ -156,7 +156,7 @@ def load_calvin(calvin_root: str, num_chains: int, sequences_path: str | None = 
 
 def _run(args: argparse.Namespace) -> int:
     from seer_jax.config import EvalConfig
-    from seer_jax.evaluate.cli import eval_settings, settings_line
+    from seer_jax.evaluate.settings import eval_settings, settings_line
 
     s, source = eval_settings(args, "eval calvin", ("calvin",), EvalConfig(suite="calvin", max_steps=MAX_STEPS),
                               {"chains": "--chains", "max_steps": "--max-steps"})

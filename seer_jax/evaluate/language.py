@@ -54,7 +54,7 @@ def probe(params: dict, model_cfg, tasks: list[str]) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
-    from seer_jax.bench import environment
+    from seer_jax.provenance import environment
     from seer_jax.cli import preset_config, refuse_overrides
     from seer_jax.config import to_dict
     from seer_jax.envs.tasks import TASKS

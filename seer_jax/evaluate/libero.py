@@ -473,7 +473,7 @@ def _run(args: argparse.Namespace) -> int:
         gl_environment()
     except (LiberoUnavailable, RendererUnavailable) as e:
         raise SystemExit(f"error: {e}") from e
-    from seer_jax.evaluate.cli import eval_settings, settings_line
+    from seer_jax.evaluate.settings import eval_settings, settings_line
     from seer_jax.evaluate.policies import load_policy
 
     s, source = eval_settings(args, "eval libero", SUITES, EvalConfig(suite="libero_10", max_steps=MAX_STEPS),

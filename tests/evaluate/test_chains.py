@@ -317,7 +317,7 @@ def test_each_eval_command_reads_only_its_own_suites_eval_section():
     import argparse
 
     from seer_jax.config import EvalConfig, get_preset, override
-    from seer_jax.evaluate.cli import eval_settings
+    from seer_jax.evaluate.settings import eval_settings
     from seer_jax.evaluate.libero import SUITES
 
     def libero(cfg, **flags):
