@@ -34,11 +34,15 @@ import socket
 import subprocess
 import sys
 import traceback
+from typing import Literal
 
 import numpy as np
 
 from data_pipelines.augment import fill_edges, shift_crops
 
+# Who writes a batch's crops (DataConfig.assembly): worker processes over shared memory, the loader's
+# threads, or "auto" (processes where the platform has memfd_create).
+Assembly = Literal["auto", "processes", "threads"]
 ALIGN = 64
 MAX_MESSAGE = 1 << 16
 SEGMENT_FRAMES = 256  # frame slots per arena segment (87 MB at 224 px with pads 10 and 4)

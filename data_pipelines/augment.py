@@ -14,12 +14,12 @@ space), the ranges of Octo's example config, applied in that order on [0, 1] pix
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
-from typing import get_args
+from typing import Literal, get_args
 
 import numpy as np
 
-from seer_jax.config import ShiftMode
-
+# per_frame: an offset per frame of every window (the reference); per_window: one per window and view.
+ShiftMode = Literal["per_frame", "per_window"]
 SHIFT_MODES: tuple[str, ...] = get_args(ShiftMode)
 
 

@@ -17,7 +17,7 @@ from typing import get_args
 
 import numpy as np
 
-from seer_jax.config import Normalization
+from seer_contract.norm_stats import Normalization
 
 MODES: tuple[str, ...] = get_args(Normalization)  # also the modes a saved norm-stats file may name
 EPS = 1e-6

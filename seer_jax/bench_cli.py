@@ -10,7 +10,7 @@ numbers are compared only within one run on one card.
          history cache (encodes only the newest frame) or without (re-encodes the K-frame window, as the
          reference); step ms percentiles, steps/s, peak device memory, compile time, counted FLOPs
   flops  FLOPs of one train step, counted on its HLO lowered for the CPU (nothing runs)
-  data   windows/s of the data pipeline (see data_pipelines.bench)
+  data   windows/s of the data pipeline (see seer_jax.data_bench)
 
 `train` and `infer` take `--profile CALLS`: after timing, CALLS more calls run under jax.profiler, and the
 JSON gains where the device time went (`seer_jax.device_profile`: kernels per call, busy time, the gaps
@@ -65,7 +65,7 @@ def register(subparsers, name: str, help_text: str) -> None:
                    help="re-encode the whole K-frame window every step (the reference) instead of caching")
     i.set_defaults(func=lazy("seer_jax.bench:run_infer"))
     try:
-        from data_pipelines.bench import add_parser as add_data_parser
+        from seer_jax.data_bench import add_parser as add_data_parser
     except ModuleNotFoundError as e:
         sub.add_parser("data", help=f"data pipeline windows/s (unavailable: {e.name} missing)")
     else:

@@ -22,7 +22,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "train": ("seer_jax.train.cli", "pretrain or fine-tune Seer"),
     "eval": ("seer_jax.evaluate.cli", "evaluate a policy (MJX playtable, LIBERO, CALVIN)"),
     "convert": ("seer_jax.convert.cli", "convert PyTorch MAE, CLIP and Seer checkpoints"),
-    "data": ("data_pipelines.cli", "build, convert, inspect and benchmark data sets"),
+    "data": ("seer_jax.data_cli", "build, convert, inspect and benchmark data sets"),
     "export": ("seer_jax.serve.cli:register_export", "export a self-contained policy artifact"),
     "serve": ("seer_jax.serve.cli", "serve a policy over websockets (openpi protocol)"),
     "bench": ("seer_jax.bench_cli", "measure training, inference and data throughput"),

@@ -20,6 +20,10 @@ import types
 from dataclasses import dataclass, field, replace
 from typing import Any, Literal, Union, get_args, get_origin, get_type_hints
 
+from data_pipelines.assembly import Assembly
+from data_pipelines.augment import ShiftMode
+from seer_contract.norm_stats import Normalization
+
 # CLIP image statistics: the reference normalises every frame with them (not ImageNet's).
 CLIP_MEAN = (0.48145466, 0.4578275, 0.40821073)
 CLIP_STD = (0.26862954, 0.26130258, 0.27577711)
@@ -32,9 +36,6 @@ TextEncoder = Literal["clip", "bag_of_tokens"]
 VisionGelu = Literal["exact", "tanh"]
 AttentionImpl = Literal["xla", "cudnn"]
 Dtype = Literal["float32", "bfloat16", "float16"]
-ShiftMode = Literal["per_frame", "per_window"]
-Normalization = Literal["fixed", "mean_std", "q01_q99", "none"]
-Assembly = Literal["auto", "processes", "threads"]
 Resident = Literal["auto", "on", "off"]
 Phase = Literal["pretrain", "finetune"]
 Precision = Literal["bf16", "fp32"]

@@ -228,7 +228,7 @@ def test_bad_input_stops_in_one_line_before_jax_loads(tmp_path, argv, message):
 
 
 def test_relative_paths_read_by_the_data_pipelines(tmp_path, monkeypatch):
-    synthetic = pytest.importorskip("data_pipelines.synthetic")
+    synthetic = pytest.importorskip("seer_jax.envs.synthetic")
     from data_pipelines.source_tfds import TfdsSource
 
     synthetic.write_synthetic(str(tmp_path / "data"), num_episodes=2, num_steps=8, image_size=16)

@@ -9,7 +9,8 @@ import time
 
 from tqdm import tqdm
 
-from data_pipelines.synthetic import playtable_features, synthetic_episode
+from seer_jax.envs.playtable_schema import playtable_features
+from seer_jax.envs.synthetic import synthetic_episode
 from data_pipelines.writer import write_rlds
 from seer_jax.train.logger import RunLogger
 

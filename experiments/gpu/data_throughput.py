@@ -3,7 +3,7 @@
     python experiments/gpu/data_throughput.py OUT.json [--seconds 60] [--episodes 96] [--batch 256] ...
 
 Generates a synthetic playtable-schema RLDS set (textured JPEG frames) in a temp dir, then runs
-`data_pipelines.bench` (the same code as `seer-jax bench data`) and writes JSON with the CPU count,
+`seer_jax.data_bench` (the same code as `seer-jax bench data`) and writes JSON with the CPU count,
 versions, configuration and git commit. Needs only CPU: TensorFlow (tensorflow-cpu) and
 tensorflow-datasets may come from PYTHONPATH (e.g. wheels unpacked to /tmp/site); the GPU is hidden
 from this process. Run from anywhere; the repository root is put on sys.path.
@@ -19,7 +19,7 @@ os.environ["CUDA_VISIBLE_DEVICES"] = ""  # this measures the CPU pipeline; Tenso
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 sys.path.insert(0, ROOT)
 
-from data_pipelines import bench  # noqa: E402
+from seer_jax import data_bench as bench  # noqa: E402
 
 
 def main(argv=None) -> int:

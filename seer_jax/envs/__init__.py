@@ -1,9 +1,10 @@
 """The MJX playtable: a CALVIN-style language-conditioned tabletop suite (see docs/playtable.md).
 
-MuJoCo is imported here with its GL backend disabled: with MUJOCO_GL=osmesa, `import mujoco` loads
-PyOpenGL's OSMesa platform, and TensorFlow (the RLDS writer, the data pipelines) then crashes the
-process (seen with tensorflow-cpu 2.21). `mujoco.Renderer` runs in a child process instead
-(`seer_jax.envs.render`), which gets MUJOCO_GL from `render.gl_backend()`.
+MuJoCo (where installed: the sim extra) is imported here with its GL backend disabled: with
+MUJOCO_GL=osmesa, `import mujoco` loads PyOpenGL's OSMesa platform, which TensorFlow (the RLDS writer,
+the data pipelines) cannot share a process with. `mujoco.Renderer` runs in a child process instead
+(`seer_jax.envs.render`), which gets MUJOCO_GL from `render.gl_backend()`. Without MuJoCo the modules
+that need no simulator (`playtable_schema`, `synthetic`) still import.
 
 `mujoco.mjx` probes for warp-lang on import and prints "Failed to import warp: ..." when it is missing;
 that probe runs quietly here (whether Warp renders is `render.select_backend`'s question).
@@ -11,6 +12,7 @@ that probe runs quietly here (whether Warp renders is `render.select_backend`'s 
 
 import contextlib as _contextlib
 import importlib.machinery as _machinery
+import importlib.util as _util
 import io as _io
 import os as _os
 import sys as _sys
@@ -18,7 +20,7 @@ import sys as _sys
 GL_WORKER_FLAG = "SEER_JAX_GL_WORKER"
 _WARP_PROBE = "mujoco.mjx.warp"
 
-if "mujoco" not in _sys.modules and not _os.environ.get(GL_WORKER_FLAG):
+if "mujoco" not in _sys.modules and not _os.environ.get(GL_WORKER_FLAG) and _util.find_spec("mujoco") is not None:
     _gl = _os.environ.get("MUJOCO_GL")
     _os.environ["MUJOCO_GL"] = "disable"
     try:

@@ -8,7 +8,7 @@ random start poses, cut into hindsight-labelled windows, one episode each; `seer
 motion, `--play-steps` long). Tasks that need a block in hand (place, stack) first run an unrecorded lift.
 Failed demonstrations are not written; their count is reported. The step schema is what
 `data_pipelines/standardize/specs/sim.toml` reads (see docs/playtable.md). The command's parser lives in
-`data_pipelines.cli`, so its `--help` imports neither JAX nor MuJoCo.
+`seer_jax.data_cli`, so its `--help` imports neither JAX nor MuJoCo.
 """
 
 from __future__ import annotations
@@ -37,8 +37,8 @@ MODES = ("demos", "chained", "both")
 
 
 def features(image_size: int):
-    """The playtable RLDS FeaturesDict (one definition, shared with the data pipelines' synthetic sets)."""
-    from data_pipelines.synthetic import playtable_features
+    """The playtable RLDS FeaturesDict with this suite's scene state (`seer_jax.envs.playtable_schema`)."""
+    from seer_jax.envs.playtable_schema import playtable_features
 
     return playtable_features(image_size, SCENE_OBS_DIM)
 

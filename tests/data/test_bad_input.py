@@ -6,7 +6,8 @@ import pytest
 from data_pipelines.errors import DataError
 from data_pipelines.loader import from_directory
 from data_pipelines.source_tfds import TfdsSource
-from data_pipelines.synthetic import playtable_features, synthetic_episode
+from seer_jax.envs.playtable_schema import playtable_features
+from seer_jax.envs.synthetic import synthetic_episode
 from data_pipelines.tf_setup import tfds
 from data_pipelines.writer import write_rlds
 

@@ -16,7 +16,8 @@ from data_pipelines.convert_libero import convert_libero
 from data_pipelines.errors import DataError
 from data_pipelines.source_tfds import TfdsSource
 from data_pipelines.standardize import SpecError, spec_file
-from data_pipelines.synthetic import playtable_features, synthetic_episode
+from seer_jax.envs.playtable_schema import playtable_features
+from seer_jax.envs.synthetic import synthetic_episode
 from data_pipelines.writer import write_rlds
 import rlds_fixtures as rf
 

@@ -16,7 +16,8 @@ from data_pipelines.errors import CorruptRecordError
 from data_pipelines.images import encode_jpeg
 from data_pipelines.loader import from_directory
 from data_pipelines.source_tfds import TfdsSource
-from data_pipelines.synthetic import playtable_features, synthetic_episode
+from seer_jax.envs.playtable_schema import playtable_features
+from seer_jax.envs.synthetic import synthetic_episode
 from data_pipelines.tf_setup import tf
 from data_pipelines.verify import run as verify
 from data_pipelines.writer import write_rlds

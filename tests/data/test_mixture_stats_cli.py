@@ -11,7 +11,8 @@ from data_pipelines import stats as stats_lib
 from data_pipelines.loader import make_iterator
 from data_pipelines.mixtures import get_mixture, mixture_probabilities
 from data_pipelines.source_tfds import TfdsSource
-from data_pipelines.synthetic import playtable_features, synthetic_episode
+from seer_jax.envs.playtable_schema import playtable_features
+from seer_jax.envs.synthetic import synthetic_episode
 from data_pipelines.writer import write_rlds
 from seer_jax.cli import main
 

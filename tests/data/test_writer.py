@@ -1,7 +1,8 @@
 import numpy as np
 import pytest
 
-from data_pipelines.synthetic import playtable_features, synthetic_episode
+from seer_jax.envs.playtable_schema import playtable_features
+from seer_jax.envs.synthetic import synthetic_episode
 from data_pipelines.tf_setup import tfds
 from data_pipelines.writer import EpisodeFormatError, write_rlds
 

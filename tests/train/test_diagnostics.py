@@ -77,7 +77,7 @@ INSTRUCTIONS = ("open the drawer", "turn on the green light")
 @pytest.fixture(scope="module")
 def two_task_rlds(tmp_path_factory):
     """An RLDS set with only a "train" split: 40 episodes of 10 steps, two instructions alternating."""
-    synthetic = pytest.importorskip("data_pipelines.synthetic")
+    synthetic = pytest.importorskip("seer_jax.envs.synthetic")
     from data_pipelines.writer import write_rlds
 
     out = str(tmp_path_factory.mktemp("two_task"))

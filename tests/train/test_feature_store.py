@@ -27,7 +27,7 @@ NO_SHIFT = ["data.rgb_pad=0", "data.gripper_pad=0"]  # frozen-feature mode train
 @pytest.fixture(scope="module")
 def data(tmp_path_factory):
     """A tiny RLDS set (40 px views, resized to the model's 32) and its float16 feature store, via the CLI."""
-    from data_pipelines.synthetic import write_synthetic
+    from seer_jax.envs.synthetic import write_synthetic
 
     root = tmp_path_factory.mktemp("features")
     rlds = write_synthetic(str(root / "rlds"), num_episodes=4, num_steps=12, image_size=40)

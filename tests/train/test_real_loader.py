@@ -13,7 +13,7 @@ from test_loop import FAST
 
 @pytest.fixture(scope="module")
 def rlds_dir(tmp_path_factory):
-    synthetic = pytest.importorskip("data_pipelines.synthetic")
+    synthetic = pytest.importorskip("seer_jax.envs.synthetic")
     return synthetic.write_synthetic(str(tmp_path_factory.mktemp("rlds")), num_episodes=4, num_steps=16,
                                      image_size=32)
 

@@ -15,7 +15,7 @@ from seer_jax.train import resident as res
 
 from test_loop import FAST
 
-pytest.importorskip("data_pipelines.synthetic")
+pytest.importorskip("seer_jax.envs.synthetic")
 from data_pipelines import augment as aug  # noqa: E402
 from data_pipelines.loader import make_iterator  # noqa: E402
 from data_pipelines.windows import frame_indices  # noqa: E402
@@ -26,7 +26,7 @@ EPISODES, STEPS, SIZE = 4, 16, 32
 def _episodes():
     """Synthetic playtable episodes; episode 1 changes instruction half-way and episode 2 has none at
     first, so windows with two, one and no instructions all occur."""
-    from data_pipelines.synthetic import synthetic_episode
+    from seer_jax.envs.synthetic import synthetic_episode
 
     for i in range(EPISODES):
         ep = synthetic_episode(i, STEPS, SIZE, instruction=f"task {i % 2}")
@@ -40,7 +40,7 @@ def _episodes():
 
 @pytest.fixture(scope="module")
 def rlds_dir(tmp_path_factory):
-    from data_pipelines.synthetic import playtable_features
+    from seer_jax.envs.playtable_schema import playtable_features
     from data_pipelines.writer import write_rlds
 
     return write_rlds(str(tmp_path_factory.mktemp("rlds")), "synthetic_playtable", playtable_features(SIZE),

@@ -1,6 +1,6 @@
 """`seer-jax bench data`: windows/s of the full pipeline on a synthetic RLDS set generated here.
 
-The set has the playtable schema with textured 224x224 JPEG views (`data_pipelines.synthetic`). The
+The set has the playtable schema with textured 224x224 JPEG views (`seer_jax.envs.synthetic`). The
 measured figure is the iterator's steady-state rate: K=10, L=13-frame windows, both views decoded,
 resized, random-shift augmented and batched, action chunks normalised, counted over whole batches
 after warm-up batches. For diagnosis it also times the two stages alone, decoding trajectories
@@ -12,7 +12,6 @@ machine, versions, configuration and git commit.
 from __future__ import annotations
 
 import argparse
-import importlib.metadata
 import json
 import os
 import platform
@@ -23,33 +22,9 @@ from dataclasses import replace
 from typing import get_args
 
 from seer_jax.config import Assembly
+from seer_jax.provenance import commit_label, cpu_model, package_version
 
 DEFAULT_OUT = "experiments/results/data_throughput.json"
-
-
-def _version(pkg: str) -> str | None:
-    try:
-        return importlib.metadata.version(pkg)
-    except importlib.metadata.PackageNotFoundError:
-        return None
-
-
-def _cpu_model() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
-
-
-def _source_commit() -> str:
-    from seer_jax.bench import source_commit
-
-    commit, dirty = source_commit()
-    return commit + ("+dirty" if dirty else "")
 
 
 def _config(args):
@@ -65,7 +40,7 @@ def run(args) -> dict:
     """Generate the set, measure, return (and write) the result dict."""
     from data_pipelines.loader import from_directory
     from data_pipelines.source_tfds import TfdsSource
-    from data_pipelines.synthetic import write_synthetic
+    from seer_jax.envs.synthetic import write_synthetic
 
     workers = args.workers or os.cpu_count()
     load_before = os.getloadavg()
@@ -127,11 +102,11 @@ def run(args) -> dict:
             shutil.rmtree(root, ignore_errors=True)
     report = {
         "benchmark": "seer-jax bench data",
-        "device": {"cpu_count": os.cpu_count(), "workers": workers, "cpu": _cpu_model(),
+        "device": {"cpu_count": os.cpu_count(), "workers": workers, "cpu": cpu_model(),
                    "platform": platform.platform(), "python": platform.python_version(),
                    "load_average_before": [round(x, 2) for x in load_before],
                    "load_average_after": [round(x, 2) for x in os.getloadavg()]},
-        "versions": {p: _version(p) for p in ("numpy", "tensorflow", "tensorflow-cpu", "tensorflow-datasets",
+        "versions": {p: package_version(p) for p in ("numpy", "tensorflow", "tensorflow-cpu", "tensorflow-datasets",
                                               "pillow", "jax")},
         "config": {"seq_len": args.seq_len, "window": args.window, "image_size": args.image_size,
                    "views": 2, "batch": args.batch, "episodes": args.episodes, "steps": args.steps,
@@ -139,7 +114,7 @@ def run(args) -> dict:
                    "shuffle_buffer": args.shuffle_buffer, "rgb_pad": cfg.data.rgb_pad,
                    "gripper_pad": cfg.data.gripper_pad, "shift_mode": cfg.data.shift_mode,
                    "normalization": cfg.data.normalization, "assembly": cfg.data.assembly},
-        "git_commit": _source_commit(),
+        "git_commit": commit_label(),
         "result": result,
     }
     if args.out:

@@ -1,6 +1,6 @@
 """`seer-jax data ...`: stats, convert-libero, convert-calvin, inspect, verify, precompute-features, build-sim.
 
-(`seer-jax bench data` lives in `data_pipelines.bench`.)
+(`seer-jax bench data` lives in `seer_jax.data_bench`.)
 """
 
 from __future__ import annotations

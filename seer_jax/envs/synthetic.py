@@ -1,13 +1,5 @@
-"""Synthetic RLDS data in the playtable schema, for benchmarks and tests (`seer-jax bench data`).
-
-`playtable_features` is the schema our MJX playtable writes (and the shipped `sim` spec reads):
-  steps/observation/rgb_static, rgb_gripper  Image (S, S, 3) uint8, JPEG
-  steps/observation/robot_obs                float32 (7,): EEF xyz, Euler xyz, gripper (+1 open, -1 closed)
-  steps/observation/scene_obs                float32 (N,)
-  steps/action                               float32 (7,): relative action in [-1, 1], gripper +1 open
-  steps/language_instruction                 string ("" for play)
-  steps/is_first, is_last, is_terminal       bool
-  episode_metadata/{task, variant}           string;  episode_metadata/{episode_id, seed}  int64
+"""Synthetic RLDS data in the playtable schema (`seer_jax.envs.playtable_schema`), for benchmarks and tests
+(`seer-jax bench data`).
 
 Synthetic frames are textured (a smooth random field that drifts with the step, plus sensor noise), so
 their JPEGs cost about what camera frames cost to decode; JPEG encoding runs on a thread pool.
@@ -21,25 +13,8 @@ import numpy as np
 from PIL import Image
 
 from data_pipelines.images import encode_jpeg
-from data_pipelines.tf_setup import tfds
-from data_pipelines.writer import rlds_features, write_rlds
-
-
-def playtable_features(image_size: int = 224, scene_dim: int = 8):
-    F = tfds.features
-    img = F.Image(shape=(image_size, image_size, 3), dtype=np.uint8, encoding_format="jpeg")
-    step = {
-        "observation": F.FeaturesDict({
-            "rgb_static": img, "rgb_gripper": img,
-            "robot_obs": F.Tensor(shape=(7,), dtype=np.float32),
-            "scene_obs": F.Tensor(shape=(scene_dim,), dtype=np.float32),
-        }),
-        "action": F.Tensor(shape=(7,), dtype=np.float32),
-        "language_instruction": F.Text(),
-    }
-    meta = {"task": F.Text(), "variant": F.Text(), "episode_id": F.Scalar(dtype=np.int64),
-            "seed": F.Scalar(dtype=np.int64)}
-    return rlds_features(step, meta)
+from data_pipelines.writer import write_rlds
+from seer_jax.envs.playtable_schema import playtable_features
 
 
 def textured_frames(rng: np.random.Generator, num_steps: int, size: int) -> np.ndarray:
