@@ -3,25 +3,17 @@
     it = make_iterator(config, split="train", batch_size=512, process_index=0, process_count=1, seed=42)
     batch = next(it); saved = it.state(); ...; it.restore(saved)   # the same batches follow
 
-Each yielded batch (this host's share of the global batch, B = batch_size / process_count):
-  frames       uint8 (B, L, 2, S, S, 3)  L = DataConfig.window frames, view 0 static, view 1 wrist; resized
-                                         CLIP-style and random-shift augmented (padded frames repeat the last)
-  frame_mask   bool (B, L)               true where the frame is real data
-  state        float32 (B, L, 7 | 8)     xyz, Euler xyz, gripper +1 open / -1 closed; with gripper_width the
-                                         two finger positions replace the gripper value (8-d)
-  actions      float32 (B, K', A, 7)     chunk j of step t = action[t + j]; arm normalised per
-                                         DataConfig.normalization, gripper target 1 = open / 0 = close
-  action_mask  bool (B, K', A)           false where action t + j lies past the episode end
-  instruction  str array (B,)            one of the window's distinct non-empty instructions ("" if none),
-                                         or the constant DataConfig.language text
-  episode_step int32 (B,)                the episode step of the window's first frame (decision-step metrics)
-K' = seq_len - atten_goal, A = action_pred_steps.
+Each yielded batch is this host's share of the global batch (B = batch_size / process_count) in the batch
+contract (`seer_contract.batch`): frames resized CLIP-style and random-shift augmented (padded frames repeat
+the last), state xyz, Euler xyz and gripper +1 open / -1 closed (with gripper_width the two finger
+positions replace the gripper value), action chunks j of step t = action[t + j] with the arm normalised per
+DataConfig.normalization and the gripper target 1 = open / 0 = close, action_mask false where action t + j
+lies past the episode end, one of the window's distinct non-empty instructions ("" if none) or the constant
+DataConfig.language text, and episode_step, the episode step of the window's first frame.
 
 Frozen-feature mode (DataConfig.features_dir, see `data_pipelines.source_features`) reads no pixels and
-yields, in place of `frames`:
-  vision_features   float16|32 (B, K, 2, 1 + P, width)  the stored MAE features of the K frames the model reads
-  foresight_frames  uint8 (B, K', 2, S, S, 3)           frames t + n of the supervised steps (the targets)
-It refuses pixel augmentation (`augment.feature_mode_conflict`).
+yields the stored MAE features and the foresight frames in place of `frames`. It refuses pixel augmentation
+(`augment.feature_mode_conflict`).
 
 `metadata` (JSON-able) holds, per dataset, the standardize conventions, the normaliser and the stats (and
 in frozen-feature mode the feature store's dtype and encoder fingerprint): save it with checkpoints.
@@ -45,6 +37,9 @@ import threading
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
+
+from seer_contract import batch as keys
+from seer_contract.batch import per_host_batch, window_needed
 
 from data_pipelines import augment as aug
 from data_pipelines import stats as stats_lib
@@ -98,10 +93,9 @@ def check_window(config) -> WindowSpec:
     """The window spec of a Config, checked against what the model and losses read."""
     m, d = config.model, config.data
     length, kp, n = d.window, m.supervised_steps, d.future_steps
-    if length < m.seq_len:
-        raise ValueError(f"data.window={length} is shorter than model.seq_len={m.seq_len} (the model reads K frames)")
-    if length < kp + n:
-        raise ValueError(f"data.window={length} < K' + n = {kp} + {n}: foresight targets t + n would leave the window")
+    if length < window_needed(m.seq_len, kp, n):
+        raise ValueError(f"data.window={length} < max(K, K' + n) = max({m.seq_len}, {kp} + {n}): the model reads "
+                         f"K frames and the foresight targets t + n must stay inside the window")
     if m.atten_goal_state and length < kp + d.goal_offset:
         raise ValueError(f"data.window={length} < K' + goal_offset = {kp} + {d.goal_offset}: goal states would "
                          f"leave the window")
@@ -205,29 +199,29 @@ class SeerIterator:
         """Window b of the batch; frames=False leaves its pixels to the crop processes."""
         L, t = self.window.length, len(traj)
         idx, real = frame_indices(start, t, L)
-        out["frame_mask"][b] = real
-        out["episode_step"][b] = start
+        out[keys.FRAME_MASK][b] = real
+        out[keys.EPISODE_STEP][b] = start
         if self.features:
             self._fill_features(out, b, traj, idx)
         elif frames:
-            aug.shift_crops(out["frames"][b], (traj.primary, traj.wrist), idx, draw.offsets[b])
-            self._augment_frames(out["frames"][b], b, draw)
+            aug.shift_crops(out[keys.FRAMES][b], (traj.primary, traj.wrist), idx, draw.offsets[b])
+            self._augment_frames(out[keys.FRAMES][b], b, draw)
         state = traj.state[idx]
         if self.gripper_width:
             if traj.fingers is None:
                 raise traj.error("fingers", "model.gripper_width needs two finger positions; this dataset's "
                                             "standardize function gives none")
             state = np.concatenate([state[:, :6], traj.fingers[idx]], axis=-1)
-        out["state"][b] = state
+        out[keys.STATE][b] = state
         chunks, mask = action_chunks(traj.action, start, self.window)
         acts = self.normalizers[ds](chunks)
         acts[~mask, :6] = 0.0
-        out["actions"][b], out["action_mask"][b] = acts, mask
+        out[keys.ACTIONS][b], out[keys.ACTION_MASK][b] = acts, mask
         if self.language == "instruction":
             options = window_instructions(traj.language, start, L)
-            out["instruction"][b] = options[min(int(lang_u * len(options)), len(options) - 1)] if options else ""
+            out[keys.INSTRUCTION][b] = options[min(int(lang_u * len(options)), len(options) - 1)] if options else ""
         else:
-            out["instruction"][b] = self.language
+            out[keys.INSTRUCTION][b] = self.language
 
     def _augment_frames(self, frames, b: int, draw: aug.AugmentDraw) -> None:
         """The optional resized crop and colour jitter of window b, after its random-shift crops."""
@@ -242,10 +236,10 @@ class SeerIterator:
     def _fill_features(self, out: dict, b: int, traj, idx) -> None:
         if traj.vision_features is None:
             raise traj.error("vision_features", "frozen-feature mode needs stored features (a FeatureSource)")
-        out["vision_features"][b] = traj.vision_features[idx[:self.seq_len]]
+        out[keys.FEATURES][b] = traj.vision_features[idx[:self.seq_len]]
         targets = idx[self.future_steps:self.future_steps + self.window.supervised]
-        out["foresight_frames"][b, :, 0] = traj.primary[targets]
-        out["foresight_frames"][b, :, 1] = traj.wrist[targets]
+        out[keys.FORESIGHT][b, :, 0] = traj.primary[targets]
+        out[keys.FORESIGHT][b, :, 1] = traj.wrist[targets]
 
     def _build(self) -> dict:
         B, L, S, w = self.batch_size, self.window.length, self.size, self.window
@@ -257,18 +251,18 @@ class SeerIterator:
         lang_u = rng.random(B)
         if self.features:
             shape, dtype = self.features
-            images = {"vision_features": np.empty((B, self.seq_len, *shape), dtype),
-                      "foresight_frames": self._buffers.get((B, w.supervised, 2, S, S, 3), np.uint8)}
+            images = {keys.FEATURES: np.empty((B, self.seq_len, *shape), dtype),
+                      keys.FORESIGHT: self._buffers.get((B, w.supervised, 2, S, S, 3), np.uint8)}
         else:
-            images = {"frames": self._buffers.get((B, L, 2, S, S, 3), np.uint8)}
+            images = {keys.FRAMES: self._buffers.get((B, L, 2, S, S, 3), np.uint8)}
         out = {
             **images,
-            "frame_mask": np.empty((B, L), bool),
-            "state": np.empty((B, L, 8 if self.gripper_width else 7), np.float32),
-            "actions": np.empty((B, w.supervised, w.chunk, 7), np.float32),
-            "action_mask": np.empty((B, w.supervised, w.chunk), bool),
-            "instruction": np.empty((B,), object),
-            "episode_step": np.empty((B,), np.int32),
+            keys.FRAME_MASK: np.empty((B, L), bool),
+            keys.STATE: np.empty((B, L, 8 if self.gripper_width else 7), np.float32),
+            keys.ACTIONS: np.empty((B, w.supervised, w.chunk, 7), np.float32),
+            keys.ACTION_MASK: np.empty((B, w.supervised, w.chunk), bool),
+            keys.INSTRUCTION: np.empty((B,), object),
+            keys.EPISODE_STEP: np.empty((B,), np.int32),
         }
         chunk = max(1, math.ceil(B / self.num_workers))
 
@@ -283,7 +277,7 @@ class SeerIterator:
         if self._crops is None:
             in_threads(lambda b: self._fill(out, b, *windows[b], draw, float(lang_u[b])))
         else:
-            busy = self._crops.submit(out["frames"], [(traj, frame_indices(start, len(traj), L)[0])
+            busy = self._crops.submit(out[keys.FRAMES], [(traj, frame_indices(start, len(traj), L)[0])
                                                       for _, traj, start in windows], draw.offsets)
             try:
                 for b, (ds, traj, start) in enumerate(windows):
@@ -291,8 +285,8 @@ class SeerIterator:
             finally:
                 self._crops.wait(busy)
             if draw.crop_boxes is not None or draw.jitter is not None:
-                in_threads(lambda b: self._augment_frames(out["frames"][b], b, draw))
-        out["instruction"] = out["instruction"].astype(str)
+                in_threads(lambda b: self._augment_frames(out[keys.FRAMES][b], b, draw))
+        out[keys.INSTRUCTION] = out[keys.INSTRUCTION].astype(str)
         self._batch_index += 1
         return out
 
@@ -415,9 +409,7 @@ def _process(process_index, process_count) -> tuple[int, int]:
 def _per_host(config, batch_size, process_count) -> int:
     if batch_size is None:
         batch_size = config.train.batch_size // max(1, config.train.grad_accum)
-    if batch_size % process_count:
-        raise ValueError(f"global batch {batch_size} is not divisible by {process_count} processes")
-    return batch_size // process_count
+    return per_host_batch(batch_size, process_count)
 
 
 def needs_stats(config, num_sources: int) -> bool:

@@ -120,11 +120,10 @@ def profile(compiled, fn, calls: int) -> dict:
 def random_batch(cfg: Config, batch_size: int, frozen_features: bool, sharding) -> dict:
     """A train-step batch (accum 1) of random data, placed on the devices: pixels, or (frozen features) what
     a feature store gives: float16 MAE features of the K frames and the foresight frames, no pixels."""
-    from seer_jax.losses import FORESIGHT_KEY
-    from seer_jax.train.step import FEATURE_KEY
+    from seer_contract.batch import FEATURES, FORESIGHT, FRAMES, window_needed
 
     m = cfg.model
-    window = max(cfg.data.window, m.supervised_steps + cfg.data.future_steps, m.seq_len)
+    window = max(cfg.data.window, window_needed(m.seq_len, m.supervised_steps, cfg.data.future_steps))
     kp, a = m.supervised_steps, m.action_pred_steps
     key = jax.random.key(0)
     ks = jax.random.split(key, 6)
@@ -133,7 +132,7 @@ def random_batch(cfg: Config, batch_size: int, frozen_features: bool, sharding) 
     def make():
         frames = kp if frozen_features else window
         batch = {
-            FORESIGHT_KEY if frozen_features else "frames": jax.random.randint(
+            FORESIGHT if frozen_features else FRAMES: jax.random.randint(
                 ks[0], (*b, frames, 2, m.image_size, m.image_size, 3), 0, 256, jnp.int32).astype(jnp.uint8),
             "frame_mask": jnp.ones((*b, window), bool),
             "state": jax.random.normal(ks[1], (*b, window, m.state_dim)),
@@ -143,7 +142,7 @@ def random_batch(cfg: Config, batch_size: int, frozen_features: bool, sharding) 
             "text_tokens": jnp.zeros((*b, m.text_context), jnp.int32).at[..., 0].set(49406).at[..., 1].set(49407),
         }
         if frozen_features:
-            batch[FEATURE_KEY] = jax.random.normal(
+            batch[FEATURES] = jax.random.normal(
                 ks[4], (*b, m.seq_len, 2, 1 + m.num_patches, m.vit_width), jnp.float16)
         return batch
 

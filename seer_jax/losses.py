@@ -6,7 +6,7 @@
             mean of the two views; weight `image_weight` (reference 0.1, paper 0.5)
 Only the first K' = K - atten_goal timesteps are supervised. Masks mark real (not padded) targets; with
 all-true masks every loss equals the reference's plain mean. The foresight targets are the window's
-frames[:, n:n+K'], or, in a frozen-feature batch (no pixels for the model), its FORESIGHT_KEY frames.
+frames[:, n:n+K'], or, in a frozen-feature batch (no pixels for the model), its `foresight_frames`.
 """
 
 from __future__ import annotations
@@ -14,11 +14,10 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from seer_contract.batch import FORESIGHT
 from seer_jax.config import ModelConfig, TrainConfig
 from seer_jax.model.seer import clip_normalize
 
-# Frozen-feature batches: uint8 (B, K', 2, S, S, 3) frames t + n of the supervised steps, the foresight targets.
-FORESIGHT_KEY = "foresight_frames"
 
 
 def patchify(images: jax.Array, patch_size: int) -> jax.Array:
@@ -75,8 +74,8 @@ def model_inputs(batch: dict, cfg: ModelConfig) -> tuple[jax.Array, jax.Array]:
 
 def foresight_frames(batch: dict, supervised: int, future_steps: int) -> jax.Array:
     """The uint8 foresight targets (B, K', 2, H, W, 3): frames t + n of the K' supervised steps."""
-    if FORESIGHT_KEY in batch:
-        return batch[FORESIGHT_KEY]
+    if FORESIGHT in batch:
+        return batch[FORESIGHT]
     kp, n = supervised, future_steps
     frames = batch["frames"][:, n:n + kp]
     if frames.shape[1] != kp:

@@ -3,17 +3,11 @@
 
 from __future__ import annotations
 
+from seer_contract.batch import micro_batch, window_needed
 from seer_jax.config import Config
 
 # Where docs/training.md explains training a run past its train.total_steps.
 LONGER = "docs/training.md, 'Training longer'"
-
-
-def micro_batch(t, process_count: int) -> int | None:
-    """train.batch_size / train.grad_accum, or None when the batch does not split over accumulation and processes."""
-    if t.grad_accum < 1 or t.batch_size % (t.grad_accum * process_count):
-        return None
-    return t.batch_size // t.grad_accum
 
 
 def config_problems(cfg: Config, process_count: int = 1) -> list[str]:
@@ -22,10 +16,10 @@ def config_problems(cfg: Config, process_count: int = 1) -> list[str]:
     problems = []
     if not 0 <= t.warmup_steps <= t.total_steps:
         problems.append(f"train.warmup_steps={t.warmup_steps} must lie in [0, train.total_steps={t.total_steps}]")
-    if micro_batch(t, process_count) is None:
+    if micro_batch(t.batch_size, t.grad_accum, process_count) is None:
         problems.append(f"train.batch_size={t.batch_size} must be divisible by train.grad_accum={t.grad_accum} x "
                         f"{process_count} processes")
-    need = max(m.seq_len, m.supervised_steps + d.future_steps)
+    need = window_needed(m.seq_len, m.supervised_steps, d.future_steps)
     if d.window < need:
         problems.append(f"data.window={d.window} < {need} = max(K={m.seq_len}, K'={m.supervised_steps} + "
                         f"n={d.future_steps}): the foresight targets would leave the window")

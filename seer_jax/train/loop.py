@@ -26,10 +26,11 @@ from typing import Callable
 
 import jax
 
+from seer_contract.batch import micro_batch
 from seer_jax import parallel
 from seer_jax.config import Config, to_dict, to_json
 from seer_jax.train import checkpoint as ckpt
-from seer_jax.train.checks import config_problems, data_problem, micro_batch, stop_problem
+from seer_jax.train.checks import config_problems, data_problem, stop_problem
 from seer_jax.train.data import GlobalBatches, fused_step, global_batches, per_host_batch_size
 from seer_jax.train.diagnostics import SUMS as DECISION_SUMS, decision_inputs, decision_metrics
 from seer_jax.train.init import InitError, check_encoder_weights, format_report, init_from
@@ -82,7 +83,7 @@ def check_config(cfg: Config) -> None:
     checks of `seer_jax.train.checks`, and the mesh."""
     t = cfg.train
     problems = config_problems(cfg, jax.process_count())
-    micro = micro_batch(t, jax.process_count())
+    micro = micro_batch(t.batch_size, t.grad_accum, jax.process_count())
     if micro is not None:
         shards = None
         try:

@@ -22,7 +22,8 @@ from jax.sharding import NamedSharding, PartitionSpec as P
 
 from seer_jax import parallel
 from seer_jax.config import Config
-from seer_jax.losses import FORESIGHT_KEY, foresight_frames, model_inputs, seer_loss
+from seer_contract.batch import FEATURES, FORESIGHT, FRAMES
+from seer_jax.losses import foresight_frames, model_inputs, seer_loss
 from seer_jax.model.attention_mask import mask_for
 from seer_jax.model.seer import Seer
 from seer_jax.train import diagnostics
@@ -35,21 +36,20 @@ def global_norm(tree) -> jax.Array:
 
 MODEL_KEYS = ("frame_mask", "state", "actions", "action_mask", "text_tokens")
 # Frozen-feature mode: precomputed MAE features (B, K, 2, 1 + P, width) replace the encoder's forward pass,
-# and the foresight targets come from FORESIGHT_KEY (data_pipelines' feature batches) or, when the batch
-# also holds pixels, from "frames".
-FEATURE_KEY = "vision_features"
-IMAGE_KEYS = ("frames", FEATURE_KEY, FORESIGHT_KEY)
+# and the foresight targets come from `foresight_frames` (the feature batches) or, when the batch also holds
+# pixels, from "frames" (`seer_contract.batch`).
+IMAGE_KEYS = (FRAMES, FEATURES, FORESIGHT)
 
 
 def model_keys(batch) -> tuple[str, ...]:
     """The batch keys a step reads: pixels ("frames"), or features with their foresight targets."""
-    if "frames" not in batch and not (FEATURE_KEY in batch and FORESIGHT_KEY in batch):
-        raise ValueError(f"a batch needs 'frames', or {FEATURE_KEY!r} and {FORESIGHT_KEY!r}; it has {sorted(batch)}")
+    if FRAMES not in batch and not (FEATURES in batch and FORESIGHT in batch):
+        raise ValueError(f"a batch needs {FRAMES!r}, or {FEATURES!r} and {FORESIGHT!r}; it has {sorted(batch)}")
     return MODEL_KEYS + tuple(k for k in IMAGE_KEYS if k in batch)
 
 
 def _forward(model: Seer, params, micro, mask, train: bool, key, foresight: bool):
-    feats = micro.get(FEATURE_KEY)
+    feats = micro.get(FEATURES)
     if feats is None:
         images, state = model_inputs(micro, model.cfg)
     else:

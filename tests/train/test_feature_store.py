@@ -10,7 +10,7 @@ import pytest
 from seer_jax import parallel
 from seer_jax.cli import main
 from seer_jax.config import get_preset, override
-from seer_jax.losses import FORESIGHT_KEY
+from seer_contract.batch import FORESIGHT as FORESIGHT_KEY
 from seer_jax.model.seer import Seer, clip_normalize, init_params, split_frozen
 from seer_jax.train.loop import TrainError, train
 from seer_jax.train.step import make_loss_fn

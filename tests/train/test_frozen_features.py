@@ -10,7 +10,8 @@ from seer_jax import parallel
 from seer_jax.config import get_preset
 from seer_jax.losses import model_inputs
 from seer_jax.model.seer import Seer, init_params, split_frozen
-from seer_jax.train.step import FEATURE_KEY, make_loss_fn
+from seer_contract.batch import FEATURES as FEATURE_KEY
+from seer_jax.train.step import make_loss_fn
 
 
 def test_features_replace_the_encoder_exactly():
