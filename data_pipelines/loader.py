@@ -57,9 +57,8 @@ log = logging.getLogger(__name__)
 class ImageBuffers:
     """The big uint8 arrays of each batch, reused once nothing outside holds them.
 
-    A fresh batch array (1 GiB at B=256, L=13, 224 px) costs a page fault for every 4 KiB its filling threads
-    first touch, and the threads contend on those faults; reuse made `bench data` 1.77x faster on 2 cores
-    (docs/data.md). A buffer goes back into use only when no reference to it (or to a view of it, or to a
+    A fresh batch array costs a page fault for every page its filling threads first touch, and the threads
+    contend on those faults; reusing the arrays avoids them (measured in docs/data.md). A buffer goes back into use only when no reference to it (or to a view of it, or to a
     jax array sharing its memory) is left outside this pool, so a batch the consumer keeps is never
     overwritten. `allocate` makes a new one (np.empty, or shared memory); `release` is told of every
     array the pool drops.

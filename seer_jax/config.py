@@ -95,11 +95,11 @@ class ModelConfig:
     # Numerics: the frozen MAE runs in `vision_dtype`; the rest computes in `compute_dtype`, params fp32.
     vision_dtype: Dtype = "bfloat16"
     # The frozen MAE's projection matmuls in FP8 (e4m3, per-tensor dynamic scales; `model.vit`); its
-    # features then differ from `vision_dtype`'s by the tolerance in tests/model/test_fp8.py. Not faster
-    # with jax 0.11.2 on an H100, which emits no FP8 matmuls for it (experiments/results/perf.md).
+    # features then differ from `vision_dtype`'s by the tolerance in tests/model/test_fp8.py. Whether it pays
+    # depends on the card and the XLA version (measurements: experiments/results/perf.md).
     vision_fp8: bool = False
-    # The frozen MAE's GELU: "exact" (erf, as the MAE was trained) or "tanh" (its approximation: the MAE
-    # alone 1.20x faster on an H100, features within the tolerance in tests/model/test_vision_gelu.py;
+    # The frozen MAE's GELU: "exact" (erf, as the MAE was trained) or "tanh" (its cheaper approximation,
+    # features within the tolerance in tests/model/test_vision_gelu.py; measurements:
     # experiments/results/perf.md).
     vision_gelu: VisionGelu = "exact"
     compute_dtype: Dtype = "float32"
