@@ -27,6 +27,7 @@ where the platform allows) or by the loader's threads ("threads"); the batches a
 from __future__ import annotations
 
 import copy
+import dataclasses
 import json
 import logging
 import math
@@ -40,13 +41,13 @@ import numpy as np
 
 from seer_contract import batch as keys
 from seer_contract.batch import per_host_batch, window_needed
+from seer_contract.norm_stats import DatasetNorm, Normalizer, NormStats
 
 from data_pipelines import augment as aug
 from data_pipelines import stats as stats_lib
 from data_pipelines.assembly import CropProcesses
 from data_pipelines.errors import DataError
 from data_pipelines.mixtures import get_mixture, mixture_probabilities
-from data_pipelines.normalize import Normalizer
 from data_pipelines.pool import WindowPool
 from data_pipelines.windows import WindowSpec, action_chunks, frame_indices, window_instructions
 
@@ -164,20 +165,15 @@ class SeerIterator:
 
     # ------------------------------------------------------------------------------------ metadata
     @property
+    def norm_stats(self) -> NormStats:
+        """Datasets, conventions, normalisers and stats: what a checkpoint keeps (`seer_contract.norm_stats`)."""
+        return NormStats(dataset_norms(self.sources, self.weights, self.probs, self.normalizers, self.stats,
+                                       self.features is not None), loader=batch_context(self))
+
+    @property
     def metadata(self) -> dict:
-        """JSON-able: datasets, conventions, normalisers and stats (save this inside checkpoints)."""
-        return {
-            "datasets": [{"name": src.name, "builder_dir": src.builder_dir, "split": src.split,
-                          "weight": float(w), "probability": float(p), "spec": src.spec.metadata(),
-                          "normalization": n.metadata(), "stats": s,
-                          **({"feature_store": src.store.summary()} if self.features else {})}
-                         for src, w, p, n, s in zip(self.sources, self.weights, self.probs, self.normalizers,
-                                                    self.stats)],
-            "window": {"length": self.window.length, "supervised": self.window.supervised,
-                       "chunk": self.window.chunk, "pad_mask": self.window.pad_mask},
-            "image_size": self.size, "gripper_width": self.gripper_width, "language": self.language,
-            "batch_size_per_process": self.batch_size, "process_count": self.process_count,
-        }
+        """`norm_stats` as JSON (save this inside checkpoints)."""
+        return self.norm_stats.to_json()
 
     @property
     def assembly(self) -> str:
@@ -376,6 +372,20 @@ class SeerIterator:
             self._stopping.set()
         except AttributeError:
             pass
+
+
+def dataset_norms(sources, weights, probs, normalizers, stats, features: bool) -> tuple[DatasetNorm, ...]:
+    """The norm-stats entries of the data sets a batch source reads."""
+    return tuple(DatasetNorm(src.name, src.builder_dir, src.split, float(w), float(p), src.spec.metadata(),
+                             n.metadata(), s, src.store.summary() if features else None)
+                 for src, w, p, n, s in zip(sources, weights, probs, normalizers, stats))
+
+
+def batch_context(source) -> dict:
+    """The norm stats' record of how a batch source (the loader's iterator, a resident set) made its batches."""
+    return {"window": dataclasses.asdict(source.window), "image_size": source.size,
+            "gripper_width": source.gripper_width, "language": source.language,
+            "batch_size_per_process": source.batch_size, "process_count": source.process_count}
 
 
 # ---------------------------------------------------------------------------------------- entry points

@@ -27,6 +27,7 @@ from typing import Callable
 import jax
 
 from seer_contract.batch import micro_batch
+from seer_contract.norm_stats import NormStats
 from seer_jax import parallel
 from seer_jax.config import Config, to_dict, to_json
 from seer_jax.train import checkpoint as ckpt
@@ -215,31 +216,19 @@ def resolve_splits(cfg: Config, train_split: str, say: Callable[[str], None] = p
     return chosen
 
 
-def _data_metadata(source):
-    """What the source says must travel with the checkpoint (datasets, normalisers, stats), or None."""
+def _data_norm_stats(source) -> NormStats:
+    """What the source says must travel with the checkpoint (datasets, normalisers, stats)."""
     meta = getattr(source, "metadata", None)
-    return meta() if callable(meta) else meta
+    return NormStats.from_json(meta() if callable(meta) else meta)
 
 
-def check_same_specs(saved: dict | None, current: dict | None) -> None:
+def check_same_specs(saved: NormStats, current: NormStats) -> None:
     """Stop a resume whose data sets are now read with another dataset spec than the checkpoint's: the saved
     stats and normalisers describe the old reading (`data_pipelines.standardize`)."""
-    if not saved or not current or "datasets" not in saved or "datasets" not in current:
-        return
-    for old, new in zip(saved["datasets"], current["datasets"]):
-        a, b = old.get("spec"), new.get("spec")
-        if a is not None and b is not None and a != b:
-            changed = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k))
-            raise TrainError(f"data set {new.get('name')!r} is now read with another dataset spec than the "
-                             f"checkpoint's (changed: {', '.join(changed)}); resume with the spec it was trained "
-                             f"with, or start a new --out")
-
-
-def _saved_stats(meta: dict | None) -> list | None:
-    """The per-dataset stats inside a checkpoint's norm_stats item, to rebuild the same normalisers."""
-    if not meta or "datasets" not in meta:
-        return None
-    return [d.get("stats") for d in meta["datasets"]]
+    for name, changed in saved.spec_changes(current)[:1]:
+        raise TrainError(f"data set {name!r} is now read with another dataset spec than the checkpoint's "
+                         f"(changed: {', '.join(changed)}); resume with the spec it was trained with, or start a "
+                         f"new --out")
 
 
 def train(cfg: Config, out_dir: str | Path, *, resume: bool = False, stop_at: int | None = None,
@@ -295,7 +284,7 @@ def train(cfg: Config, out_dir: str | Path, *, resume: bool = False, stop_at: in
         data_state = saved_stats = None
         if got is not None:
             state, data_state = state_from_checkpoint(got["params"], got["train_state"], cfg), got["data_state"]
-            saved_stats = _saved_stats(got["norm_stats"])
+            saved_stats = NormStats.from_json(got["norm_stats"]).stats()  # to rebuild the same normalisers
             for line in got["skipped"]:
                 logger.message(line)
             logger.message(f"resumed from {manager.directory}/{latest}")
@@ -319,9 +308,9 @@ def train(cfg: Config, out_dir: str | Path, *, resume: bool = False, stop_at: in
         batches = global_batches(source, cfg, mesh, tokenize)
         if data_state is not None:
             batches.restore(data_state)
-        norm_stats = _data_metadata(source)
+        norm_stats = _data_norm_stats(source)
         if got is not None:
-            check_same_specs(got["norm_stats"], norm_stats)
+            check_same_specs(NormStats.from_json(got["norm_stats"]), norm_stats)
         train_step = make_train_step(cfg, mesh, optimizer, shardings)
         train_step, step_inputs = fused_step(batches, train_step, shardings)  # a resident set: one call
         val = val_start = eval_step = predict = None
@@ -334,7 +323,8 @@ def train(cfg: Config, out_dir: str | Path, *, resume: bool = False, stop_at: in
 
         def save(step: int):
             params, train_state = state.checkpoint_items()
-            manager.save(step, params, cfg, train_state=train_state, data_state=batches.state(), norm_stats=norm_stats)
+            manager.save(step, params, cfg, train_state=train_state, data_state=batches.state(),
+                         norm_stats=norm_stats.to_json())
 
         result = {"step": start, "train": None, "val": None}
         check_feature_encoder(source, state, cfg)

@@ -152,9 +152,9 @@ class ResidentSource:
     def __init__(self, sources: list, weights: list[float], config, batch_size: int, seed: int,
                  stats: list[dict | None], augment: bool = True, process_index: int = 0, process_count: int = 1,
                  budget: Budget | None = None):
-        from data_pipelines.loader import check_window
+        from data_pipelines.loader import check_window, dataset_norms
         from data_pipelines.mixtures import mixture_probabilities
-        from data_pipelines.normalize import Normalizer
+        from seer_contract.norm_stats import Normalizer
 
         d, m = config.data, config.model
         self.config, self.sources, self.weights, self.stats = config, sources, list(weights), stats
@@ -167,11 +167,8 @@ class ResidentSource:
                             for src, s in zip(sources, stats)]
         sizes = [s["num_transitions"] if s else len(src) for s, src in zip(stats, sources)]
         self.probs = np.asarray(mixture_probabilities(weights, sizes) if len(sources) > 1 else [1.0])
-        # the loader's metadata entries and iterator fingerprint of these data sets
-        self.datasets = [{"name": src.name, "builder_dir": src.builder_dir, "split": src.split, "weight": float(w),
-                          "probability": float(p), "spec": src.spec.metadata(), "normalization": n.metadata(),
-                          "stats": s}
-                         for src, w, p, n, s in zip(sources, weights, self.probs, self.normalizers, stats)]
+        # the loader's norm-stats entries and iterator fingerprint of these data sets
+        self.datasets = dataset_norms(sources, weights, self.probs, self.normalizers, stats, features=False)
         self.dataset_keys = [f"{s.name}:{s.builder_dir}:{s.split}" for s in sources]
         self.batch_index = 0
         self._host_arrays = self._host_fn = None
@@ -263,16 +260,14 @@ class ResidentSource:
     # ------------------------------------------------------------------------------------------ metadata
     @property
     def metadata(self) -> dict:
-        """The loader's metadata for the same data (save it with checkpoints), plus what was resident."""
-        return {
-            "datasets": self.datasets,
-            "window": {"length": self.window.length, "supervised": self.window.supervised,
-                       "chunk": self.window.chunk, "pad_mask": self.window.pad_mask},
-            "image_size": self.size, "gripper_width": self.gripper_width, "language": self.language,
-            "batch_size_per_process": self.batch_size, "process_count": self.process_count,
+        """The loader's norm stats for the same data (save them with checkpoints), plus what was resident."""
+        from data_pipelines.loader import batch_context
+        from seer_contract.norm_stats import NormStats
+
+        return NormStats(self.datasets, loader={
+            **batch_context(self),
             "resident": {"placement": self.placement, "bytes": int(self.nbytes), "frames": self.num_frames,
-                         "windows": self.num_windows, "counts": self.counts},
-        }
+                         "windows": self.num_windows, "counts": self.counts}}).to_json()
 
     def fingerprint(self) -> dict:
         return {"datasets": self.dataset_keys, "batch_size": self.batch_size, "seed": self.seed,
@@ -286,7 +281,8 @@ class ResidentSource:
     def save(self, path: str) -> str:
         """The decoded set as one .npz (for machines without TensorFlow: `load` reads it back)."""
         meta = {k: getattr(self, k) for k in self.SAVED}
-        meta.update(probs=[float(p) for p in self.probs], window=vars(self.window).copy(),
+        meta.update(datasets=[e.to_json() for e in self.datasets], probs=[float(p) for p in self.probs],
+                    window=vars(self.window).copy(),
                     normalization=self.config.data.normalization)
         np.savez_compressed(path, **self.arrays, episode_positions=self.episode_positions, episode_dataset=self.episode_dataset,
                  meta=np.asarray(json.dumps(meta)))
@@ -298,6 +294,7 @@ class ResidentSource:
         """A set written by `save`, for `config` (its window, image size, normalisation and language must be
         the saved ones)."""
         from data_pipelines.windows import WindowSpec
+        from seer_contract.norm_stats import DatasetNorm
 
         with np.load(path) as z:
             files = {k: z[k] for k in z.files}
@@ -315,6 +312,7 @@ class ResidentSource:
         for k in cls.SAVED:
             setattr(self, k, meta[k])
         self.probs = np.asarray(meta["probs"])
+        self.datasets = tuple(DatasetNorm.from_json(e) for e in meta["datasets"])
         self.window_ranges = [tuple(r) for r in self.window_ranges]
         self.config, self.window, self.batch_size, self.seed, self.augment = config, window, batch_size, seed, augment
         self.episode_positions, self.episode_dataset = files.pop("episode_positions"), files.pop("episode_dataset")

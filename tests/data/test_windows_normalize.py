@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from data_pipelines.normalize import Normalizer
 from data_pipelines.windows import WindowSpec, action_chunks, frame_indices, window_instructions, window_starts
+from seer_contract.norm_stats import Normalizer
 
 
 def test_starts_cover_every_step_with_masks_and_full_windows_without():
