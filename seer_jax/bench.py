@@ -5,10 +5,8 @@ from __future__ import annotations
 
 import json
 import os
-import platform
 import re
 import statistics
-import subprocess
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -20,44 +18,10 @@ import numpy as np
 from seer_jax.cli import preset_config
 from seer_jax.config import Config, to_dict
 from seer_jax.device_profile import seer_module, trace_calls
+from seer_jax.provenance import environment
 
-# bf16 dense matrix peak used for MFU, TFLOP/s. The H100/H200 figure is the one the performance issue uses
-# (what these cards sustain on large bf16 matmuls); pass --peak-tflops to use another.
+# The bf16 dense-matmul peak (TFLOP/s) that MFU divides by, per card; pass --peak-tflops to use another.
 PEAK_TFLOPS = {"H100": 790.0, "H200": 790.0}
-
-
-def source_commit() -> tuple[str, bool]:
-    """(commit, dirty) of the code that runs. A copy of the tree made elsewhere (the GPU machine's) may carry
-    no .git, or a stale one: the commit it was made from, passed in as SEER_JAX_COMMIT, wins."""
-    commit = os.environ.get("SEER_JAX_COMMIT")
-    if commit:
-        return commit, False
-    here = Path(__file__).resolve().parent
-    try:
-        commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True,
-                                cwd=here, timeout=10).stdout.strip()
-        dirty = bool(subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
-                                    capture_output=True, text=True, cwd=here, timeout=10).stdout.strip())
-    except (OSError, subprocess.SubprocessError):
-        return "unknown", False
-    return commit, dirty
-
-
-def environment() -> dict:
-    """Device, versions and commit for a results JSON."""
-    import flax
-    import optax
-
-    dev = jax.devices()[0]
-    commit, dirty = source_commit()
-    return {
-        "device": getattr(dev, "device_kind", dev.platform), "platform": dev.platform,
-        "num_devices": jax.device_count(), "num_processes": jax.process_count(),
-        "jax": jax.__version__, "flax": flax.__version__, "optax": optax.__version__,
-        "python": platform.python_version(), "commit": commit, "dirty": dirty,
-        "xla_flags": os.environ.get("XLA_FLAGS", ""),
-        "time": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-    }
 
 
 def peak_memory_bytes() -> int | None:
@@ -156,11 +120,10 @@ def profile(compiled, fn, calls: int) -> dict:
 def random_batch(cfg: Config, batch_size: int, frozen_features: bool, sharding) -> dict:
     """A train-step batch (accum 1) of random data, placed on the devices: pixels, or (frozen features) what
     a feature store gives: float16 MAE features of the K frames and the foresight frames, no pixels."""
-    from seer_jax.losses import FORESIGHT_KEY
-    from seer_jax.train.step import FEATURE_KEY
+    from seer_contract.batch import FEATURES, FORESIGHT, FRAMES, window_needed
 
     m = cfg.model
-    window = max(cfg.data.window, m.supervised_steps + cfg.data.future_steps, m.seq_len)
+    window = max(cfg.data.window, window_needed(m.seq_len, m.supervised_steps, cfg.data.future_steps))
     kp, a = m.supervised_steps, m.action_pred_steps
     key = jax.random.key(0)
     ks = jax.random.split(key, 6)
@@ -169,7 +132,7 @@ def random_batch(cfg: Config, batch_size: int, frozen_features: bool, sharding) 
     def make():
         frames = kp if frozen_features else window
         batch = {
-            FORESIGHT_KEY if frozen_features else "frames": jax.random.randint(
+            FORESIGHT if frozen_features else FRAMES: jax.random.randint(
                 ks[0], (*b, frames, 2, m.image_size, m.image_size, 3), 0, 256, jnp.int32).astype(jnp.uint8),
             "frame_mask": jnp.ones((*b, window), bool),
             "state": jax.random.normal(ks[1], (*b, window, m.state_dim)),
@@ -179,7 +142,7 @@ def random_batch(cfg: Config, batch_size: int, frozen_features: bool, sharding) 
             "text_tokens": jnp.zeros((*b, m.text_context), jnp.int32).at[..., 0].set(49406).at[..., 1].set(49407),
         }
         if frozen_features:
-            batch[FEATURE_KEY] = jax.random.normal(
+            batch[FEATURES] = jax.random.normal(
                 ks[4], (*b, m.seq_len, 2, 1 + m.num_patches, m.vit_width), jnp.float16)
         return batch
 

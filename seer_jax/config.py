@@ -20,6 +20,10 @@ import types
 from dataclasses import dataclass, field, replace
 from typing import Any, Literal, Union, get_args, get_origin, get_type_hints
 
+from data_pipelines.assembly import Assembly
+from data_pipelines.augment import ShiftMode
+from seer_contract.norm_stats import Normalization
+
 # CLIP image statistics: the reference normalises every frame with them (not ImageNet's).
 CLIP_MEAN = (0.48145466, 0.4578275, 0.40821073)
 CLIP_STD = (0.26862954, 0.26130258, 0.27577711)
@@ -32,9 +36,6 @@ TextEncoder = Literal["clip", "bag_of_tokens"]
 VisionGelu = Literal["exact", "tanh"]
 AttentionImpl = Literal["xla", "cudnn"]
 Dtype = Literal["float32", "bfloat16", "float16"]
-ShiftMode = Literal["per_frame", "per_window"]
-Normalization = Literal["fixed", "mean_std", "q01_q99", "none"]
-Assembly = Literal["auto", "processes", "threads"]
 Resident = Literal["auto", "on", "off"]
 Phase = Literal["pretrain", "finetune"]
 Precision = Literal["bf16", "fp32"]
@@ -94,11 +95,11 @@ class ModelConfig:
     # Numerics: the frozen MAE runs in `vision_dtype`; the rest computes in `compute_dtype`, params fp32.
     vision_dtype: Dtype = "bfloat16"
     # The frozen MAE's projection matmuls in FP8 (e4m3, per-tensor dynamic scales; `model.vit`); its
-    # features then differ from `vision_dtype`'s by the tolerance in tests/model/test_fp8.py. Not faster
-    # with jax 0.11.2 on an H100, which emits no FP8 matmuls for it (experiments/results/perf.md).
+    # features then differ from `vision_dtype`'s by the tolerance in tests/model/test_fp8.py. Whether it pays
+    # depends on the card and the XLA version (measurements: experiments/results/perf.md).
     vision_fp8: bool = False
-    # The frozen MAE's GELU: "exact" (erf, as the MAE was trained) or "tanh" (its approximation: the MAE
-    # alone 1.20x faster on an H100, features within the tolerance in tests/model/test_vision_gelu.py;
+    # The frozen MAE's GELU: "exact" (erf, as the MAE was trained) or "tanh" (its cheaper approximation,
+    # features within the tolerance in tests/model/test_vision_gelu.py; measurements:
     # experiments/results/perf.md).
     vision_gelu: VisionGelu = "exact"
     compute_dtype: Dtype = "float32"

@@ -72,7 +72,7 @@ summary() {
     */metrics.jsonl */config.json ./*.log 2>/dev/null)
   python - "$WORK" "$OUT" <<'EOF'
 import json, os, pathlib, sys
-from seer_jax.bench import environment
+from seer_jax.provenance import environment
 work, out = pathlib.Path(sys.argv[1]), pathlib.Path(sys.argv[2])
 rows = {}
 for f in sorted(work.glob("eval_*.json")):

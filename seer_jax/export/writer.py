@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import seer_jax
-from seer_jax.bench import source_commit
+from seer_jax.provenance import source_commit
 from seer_jax.config import Config, to_json
 from seer_jax.export.format import FORMAT, flatten_params, step_file
 from seer_jax.policy import init_cache, jitted_step, jitted_text, norm_arrays

@@ -10,7 +10,7 @@ import pytest
 from seer_jax import parallel
 from seer_jax.cli import main
 from seer_jax.config import get_preset, override
-from seer_jax.losses import FORESIGHT_KEY
+from seer_contract.batch import FORESIGHT as FORESIGHT_KEY
 from seer_jax.model.seer import Seer, clip_normalize, init_params, split_frozen
 from seer_jax.train.loop import TrainError, train
 from seer_jax.train.step import make_loss_fn
@@ -27,7 +27,7 @@ NO_SHIFT = ["data.rgb_pad=0", "data.gripper_pad=0"]  # frozen-feature mode train
 @pytest.fixture(scope="module")
 def data(tmp_path_factory):
     """A tiny RLDS set (40 px views, resized to the model's 32) and its float16 feature store, via the CLI."""
-    from data_pipelines.synthetic import write_synthetic
+    from seer_jax.envs.synthetic import write_synthetic
 
     root = tmp_path_factory.mktemp("features")
     rlds = write_synthetic(str(root / "rlds"), num_episodes=4, num_steps=12, image_size=40)
