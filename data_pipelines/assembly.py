@@ -1,4 +1,4 @@
-"""Batch frames cropped by worker processes over shared memory (`DataConfig.assembly = "processes"`).
+"""Batch frames cropped by worker processes over shared memory (`LoaderSpec.assembly = "processes"`).
 
 Most of the loader's host work is the random-shift crops: for every window, L frames of two views, each an
 S x S crop of an edge-padded decoded frame (`augment.shift_crops`). Threads (`assembly = "threads"`) share one
@@ -40,7 +40,7 @@ import numpy as np
 
 from data_pipelines.augment import fill_edges, shift_crops
 
-# Who writes a batch's crops (DataConfig.assembly): worker processes over shared memory, the loader's
+# Who writes a batch's crops (LoaderSpec.assembly): worker processes over shared memory, the loader's
 # threads, or "auto" (processes where the platform has memfd_create).
 Assembly = Literal["auto", "processes", "threads"]
 ALIGN = 64

@@ -5,8 +5,8 @@ Random shift (DrQ-style, reference section 4): each view is replicate-padded by 
 shifts of -(pad-1) .. +pad pixels). `per_frame` draws an offset for every frame of every window (the
 reference); `per_window` draws one per window and view. Crop and jitter follow the same mode.
 
-Random resized crop (DataConfig.crop_scale > 0): a box of area fraction U(crop_scale, 1) and aspect ratio
-U(0.9, 1.1), bilinearly resized back to S x S. Colour jitter (DataConfig.color_jitter): brightness +-0.1,
+Random resized crop (crop_scale > 0): a box of area fraction U(crop_scale, 1) and aspect ratio
+U(0.9, 1.1), bilinearly resized back to S x S. Colour jitter (color_jitter): brightness +-0.1,
 contrast x U(0.9, 1.1), saturation x U(0.9, 1.1), hue rotated by +-0.05 of a turn (a rotation in YIQ
 space), the ranges of Octo's example config, applied in that order on [0, 1] pixels.
 """
@@ -23,15 +23,15 @@ ShiftMode = Literal["per_frame", "per_window"]
 SHIFT_MODES: tuple[str, ...] = get_args(ShiftMode)
 
 
-def feature_mode_conflict(data_cfg) -> str | None:
-    """Why a DataConfig cannot train in frozen-feature mode (`features_dir`), or None: stored MAE features
-    are fixed, so no pixel augmentation (random shift pads, resized crop, colour jitter) can apply."""
-    d = data_cfg
-    asked = [f"data.{k}={getattr(d, k)}" for k in ("rgb_pad", "gripper_pad", "crop_scale", "color_jitter")
-             if getattr(d, k)]
-    if not d.features_dir or not asked:
+def feature_mode_conflict(spec: "AugmentSpec", features_dir: str | None) -> str | None:
+    """Why frames augmented by `spec` cannot train in frozen-feature mode (reading `features_dir`), or None:
+    stored MAE features are fixed, so no pixel augmentation (random shift pads, resized crop, colour jitter)
+    can apply."""
+    asked = [f"data.{k}={v}" for k, v in (("rgb_pad", spec.pads[0]), ("gripper_pad", spec.pads[1]),
+                                           ("crop_scale", spec.crop_scale), ("color_jitter", spec.color_jitter)) if v]
+    if not features_dir or not asked:
         return None
-    return (f"frozen-feature mode (data.features_dir={d.features_dir}) trains without pixel augmentation: stored "
+    return (f"frozen-feature mode (data.features_dir={features_dir}) trains without pixel augmentation: stored "
             f"MAE features cannot be random-shifted, cropped or colour-jittered, but {', '.join(asked)} ask for "
             f"it; set data.rgb_pad=0 data.gripper_pad=0 data.crop_scale=0 data.color_jitter=false, or train "
             f"from pixels (no data.features_dir)")

@@ -29,7 +29,6 @@ or another `vision_dtype` are not what the model's own encoder would compute.
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import io
 import json
@@ -38,24 +37,19 @@ from collections.abc import Mapping
 
 import numpy as np
 
+from data_pipelines.loader_spec import ENCODER_FIELDS
 from data_pipelines.tf_setup import tf
 
 FORMAT = "seer-jax/features/1"
 METADATA = "features.json"
 DTYPES = ("float16", "float32")
-# ModelConfig fields that decide what the frozen encoder computes.
-ENCODER_FIELDS = ("image_size", "patch_size", "vit_width", "vit_depth", "vit_heads", "vit_mlp_ratio", "vision_dtype",
-                  "vision_fp8", "vision_gelu")
 SHAPE_FIELDS = ("image_size", "patch_size", "vit_width")
+# What the stores written before these options were recorded were computed with.
+UNRECORDED = {"vision_fp8": False, "vision_gelu": "exact"}
 
 
 class FeatureStoreError(ValueError):
     """A feature store is missing, malformed, or does not match the data or model it is used with."""
-
-
-def encoder_config(model_cfg) -> dict:
-    """The fields of a ModelConfig that decide the frozen MAE's features."""
-    return {k: getattr(model_cfg, k) for k in ENCODER_FIELDS}
 
 
 def _leaves(tree, prefix: str = ""):
@@ -124,22 +118,22 @@ class FeatureStore:
                                     f"{self.frame_shape}")
         return feats, frames
 
-    def _config_diffs(self, model_cfg, fields) -> list[str]:
-        stored, want = self.meta["encoder"], encoder_config(model_cfg)
-        # a field missing from an older store had its default (the option did not exist or was not recorded)
-        default = {f.name: f.default for f in dataclasses.fields(model_cfg)}
-        return [f"model.{k}: store {stored.get(k, default[k])!r}, model {want[k]!r}" for k in fields
-                if stored.get(k, default[k]) != want[k]]
+    def _encoder_diffs(self, encoder: Mapping, fields) -> list[str]:
+        stored = {**UNRECORDED, **self.meta["encoder"]}
+        return [f"model.{k}: store {stored.get(k)!r}, model {encoder[k]!r}" for k in fields
+                if stored.get(k) != encoder[k]]
 
-    def check_model(self, model_cfg) -> None:
-        """Stop when the stored shapes cannot feed `model_cfg` (image size, patch size, MAE width)."""
-        diffs = self._config_diffs(model_cfg, SHAPE_FIELDS)
+    def check_model(self, encoder: Mapping) -> None:
+        """Stop when the stored shapes cannot feed a model whose `ENCODER_FIELDS` are `encoder` (image size,
+        patch size, MAE width)."""
+        diffs = self._encoder_diffs(encoder, SHAPE_FIELDS)
         if diffs:
             raise FeatureStoreError(f"the feature store {self.directory} cannot feed this model: " + "; ".join(diffs))
 
-    def check_encoder(self, model_cfg, fingerprint: str) -> None:
-        """Stop when the features were computed by another encoder: config (`ENCODER_FIELDS`) or weights."""
-        diffs = self._config_diffs(model_cfg, ENCODER_FIELDS)
+    def check_encoder(self, encoder: Mapping, fingerprint: str) -> None:
+        """Stop when the features were computed by another encoder: options (`encoder`, the model's
+        `ENCODER_FIELDS`) or weights (`fingerprint`)."""
+        diffs = self._encoder_diffs(encoder, ENCODER_FIELDS)
         if self.meta["encoder_fingerprint"] != fingerprint:
             diffs.append(f"MAE weights: store {self.meta['encoder_fingerprint']}, model {fingerprint}")
         if diffs:

@@ -1,27 +1,29 @@
 """The batch iterator the train loop consumes: mixture -> windows -> augmented frames -> normalised chunks.
 
-    it = make_iterator(config, split="train", batch_size=512, process_index=0, process_count=1, seed=42)
+    it = make_iterator(spec, split="train", batch_size=512, process_index=0, process_count=1, seed=42)
     batch = next(it); saved = it.state(); ...; it.restore(saved)   # the same batches follow
 
 Each yielded batch is this host's share of the global batch (B = batch_size / process_count) in the batch
 contract (`seer_contract.batch`): frames resized CLIP-style and random-shift augmented (padded frames repeat
 the last), state xyz, Euler xyz and gripper +1 open / -1 closed (with gripper_width the two finger
 positions replace the gripper value), action chunks j of step t = action[t + j] with the arm normalised per
-DataConfig.normalization and the gripper target 1 = open / 0 = close, action_mask false where action t + j
-lies past the episode end, one of the window's distinct non-empty instructions ("" if none) or the constant
-DataConfig.language text, and episode_step, the episode step of the window's first frame.
+the spec's normalization and the gripper target 1 = open / 0 = close, action_mask false where action t + j
+lies past the episode end, one of the window's distinct non-empty instructions ("" if none) or the spec's
+constant language text, and episode_step, the episode step of the window's first frame. `spec` is a
+`LoaderSpec` (`data_pipelines.loader_spec`; Seer builds it from its Config: `seer_jax.data_specs`).
 
-Frozen-feature mode (DataConfig.features_dir, see `data_pipelines.source_features`) reads no pixels and
+Frozen-feature mode (`LoaderSpec.features`, see `data_pipelines.source_features`) reads no pixels and
 yields the stored MAE features and the foresight frames in place of `frames`. It refuses pixel augmentation
 (`augment.feature_mode_conflict`).
 
-`metadata` (JSON-able) holds, per dataset, the standardize conventions, the normaliser and the stats (and
-in frozen-feature mode the feature store's dtype and encoder fingerprint): save it with checkpoints.
+`norm_stats` (`seer_contract.norm_stats.NormStats`; `metadata` is its JSON) holds, per dataset, the
+standardize conventions, the normaliser and the stats (and in frozen-feature mode the feature store's dtype
+and encoder fingerprint): save it with checkpoints.
 
 A background thread builds batches ahead. The random-shift crops are written by worker processes over
-shared memory (`DataConfig.assembly="processes"`, `data_pipelines.assembly`; "auto", the default,
-where the platform allows) or by the loader's threads ("threads"); the batches are the same. Call
-`close()` to stop the thread and the processes.
+shared memory (`assembly="processes"`, `data_pipelines.assembly`; "auto" where the platform allows) or by
+the loader's threads ("threads"); the batches are the same. Call `close()` to stop the thread and the
+processes.
 """
 
 from __future__ import annotations
@@ -40,16 +42,17 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 
 from seer_contract import batch as keys
-from seer_contract.batch import per_host_batch, window_needed
+from seer_contract.batch import per_host_batch
 from seer_contract.norm_stats import DatasetNorm, Normalizer, NormStats
 
 from data_pipelines import augment as aug
 from data_pipelines import stats as stats_lib
 from data_pipelines.assembly import CropProcesses
 from data_pipelines.errors import DataError
-from data_pipelines.mixtures import get_mixture, mixture_probabilities
+from data_pipelines.loader_spec import LoaderSpec
+from data_pipelines.mixtures import mixture_probabilities
 from data_pipelines.pool import WindowPool
-from data_pipelines.windows import WindowSpec, action_chunks, frame_indices, window_instructions
+from data_pipelines.windows import action_chunks, frame_indices, window_instructions
 
 STATE_FORMAT = "seer-jax/loader-state/1"
 log = logging.getLogger(__name__)
@@ -89,51 +92,35 @@ class ImageBuffers:
         return a
 
 
-def check_window(config) -> WindowSpec:
-    """The window spec of a Config, checked against what the model and losses read."""
-    m, d = config.model, config.data
-    length, kp, n = d.window, m.supervised_steps, d.future_steps
-    if length < window_needed(m.seq_len, kp, n):
-        raise ValueError(f"data.window={length} < max(K, K' + n) = max({m.seq_len}, {kp} + {n}): the model reads "
-                         f"K frames and the foresight targets t + n must stay inside the window")
-    if m.atten_goal_state and length < kp + d.goal_offset:
-        raise ValueError(f"data.window={length} < K' + goal_offset = {kp} + {d.goal_offset}: goal states would "
-                         f"leave the window")
-    return WindowSpec(length=length, supervised=kp, chunk=m.action_pred_steps, pad_mask=d.pad_mask)
-
-
 class SeerIterator:
     """Batches from one or more sources; `state()`/`restore()` make the order resumable."""
 
-    def __init__(self, sources: list, weights: list[float], config, batch_size: int, seed: int,
+    def __init__(self, sources: list, weights: list[float], spec: LoaderSpec, batch_size: int, seed: int,
                  stats: list[dict | None], num_workers: int | None = None, prefetch: int = 2,
                  augment: bool = True, process_index: int = 0, process_count: int = 1):
-        d, m = config.data, config.model
-        self.config, self.sources, self.batch_size, self.seed = config, sources, batch_size, seed
+        """`batch_size` windows per batch (this process's share); `augment=False` gives centre crops."""
+        self.sources, self.batch_size, self.seed = sources, batch_size, seed
         self.process_index, self.process_count = process_index, process_count
-        self.window = check_window(config)
-        self.size = m.image_size
-        self.seq_len, self.future_steps = m.seq_len, d.future_steps
-        self.gripper_width = m.gripper_width
-        self.language = d.language
-        self.augment = aug.AugmentSpec(pads=(d.rgb_pad, d.gripper_pad), shift_mode=d.shift_mode,
-                                       crop_scale=d.crop_scale, color_jitter=d.color_jitter, enabled=augment)
-        self.features = self._feature_layout(sources, d, augment)
-        processes = d.assembly == "processes" or (d.assembly == "auto" and hasattr(os, "memfd_create"))
+        self.window = spec.window
+        self.size = spec.image_size
+        self.seq_len, self.future_steps = spec.seq_len, spec.future_steps
+        self.gripper_width = spec.gripper_width
+        self.language = spec.language
+        self.augment = dataclasses.replace(spec.augment, enabled=augment)
+        self.features = self._feature_layout(sources, spec, augment)
+        processes = spec.assembly == "processes" or (spec.assembly == "auto" and hasattr(os, "memfd_create"))
         self.num_workers = num_workers or os.cpu_count() or 1
         # Crop processes serve pixel batches; frozen-feature batches have no crops and stay on threads.
-        self._crops = (CropProcesses(self.num_workers, batch_size, self.window.length, m.image_size,
+        self._crops = (CropProcesses(self.num_workers, batch_size, self.window.length, spec.image_size,
                                      self.augment.pads) if processes and not self.features else None)
-        sizes = [s["num_transitions"] if s else len(src) for s, src in zip(stats, sources)]
-        self.probs = np.asarray(mixture_probabilities(weights, sizes) if len(sources) > 1 else [1.0])
+        self.probs = probabilities(sources, weights, stats)
         self.weights = weights
-        self.normalizers = [Normalizer(d.normalization, src.spec.fixed_scale, s.get("action") if s else None)
-                            for src, s in zip(sources, stats)]
+        self.normalizers = normalizers(sources, spec.normalization, stats)
         self.stats = stats
         # Pixel pools keep their trajectories edge-padded for the random shift: in the crop processes' arena,
         # or padded in place for the threads. Frozen-feature pools keep the stored frames as they are.
         store = self._crops or (None if self.features else aug.EdgePadding(self.augment.pads))
-        self.pools = [WindowPool(src, self.window, math.ceil(d.shuffle_buffer * p), seed * 1009 + i, store)
+        self.pools = [WindowPool(src, self.window, math.ceil(spec.shuffle_buffer * p), seed * 1009 + i, store)
                       for i, (src, p) in enumerate(zip(sources, self.probs))]
         self._executor = ThreadPoolExecutor(self.num_workers, thread_name_prefix="seer-batch")
         self._mix_rng = np.random.default_rng([seed, process_index, 2])
@@ -147,11 +134,11 @@ class SeerIterator:
         self._start()
 
     @staticmethod
-    def _feature_layout(sources, d, augment: bool) -> tuple | None:
+    def _feature_layout(sources, spec: LoaderSpec, augment: bool) -> tuple | None:
         """(feature shape, dtype) of frozen-feature mode, or None when reading pixels."""
-        if not d.features_dir:
+        if not spec.features:
             return None
-        conflict = aug.feature_mode_conflict(d) if augment else None
+        conflict = aug.feature_mode_conflict(spec.augment, spec.features.directory) if augment else None
         if conflict:
             raise ValueError(conflict)
         stores = [getattr(src, "store", None) for src in sources]
@@ -389,21 +376,6 @@ def batch_context(source) -> dict:
 
 
 # ---------------------------------------------------------------------------------------- entry points
-def dataset_entries(config) -> list[tuple[str, float]]:
-    """(dataset entry, mixture weight) pairs of a config's data.datasets or data.mixture."""
-    d = config.data
-    if d.mixture and d.datasets:
-        raise ValueError("set either data.mixture or data.datasets, not both")
-    if d.mixture:
-        return list(get_mixture(d.mixture))
-    if not d.datasets:
-        raise ValueError("no data: set data.datasets (builder names or directories) or data.mixture")
-    weights = list(d.weights) if d.weights else [1.0] * len(d.datasets)
-    if len(weights) != len(d.datasets):
-        raise ValueError(f"data.weights has {len(weights)} values for {len(d.datasets)} datasets")
-    return list(zip(d.datasets, weights))
-
-
 def _process(process_index, process_count) -> tuple[int, int]:
     if process_index is None or process_count is None:
         import jax
@@ -415,14 +387,40 @@ def _process(process_index, process_count) -> tuple[int, int]:
     return process_index, process_count
 
 
-def _per_host(config, batch_size, process_count) -> int:
-    if batch_size is None:
-        batch_size = config.train.batch_size // max(1, config.train.grad_accum)
-    return per_host_batch(batch_size, process_count)
+def probabilities(sources, weights: list[float], stats: list[dict | None]) -> np.ndarray:
+    """Each data set's sampling probability: its weight times its size (transitions from its stats, else
+    episodes), normalised (`mixtures.mixture_probabilities`)."""
+    if len(sources) == 1:
+        return np.asarray([1.0])
+    return np.asarray(mixture_probabilities(weights, [s["num_transitions"] if s else len(src)
+                                                      for s, src in zip(stats, sources)]))
 
 
-def needs_stats(config, num_sources: int) -> bool:
-    return config.data.normalization in ("mean_std", "q01_q99") or num_sources > 1
+def normalizers(sources, mode: str, stats: list[dict | None]) -> list[Normalizer]:
+    """Each data set's action normaliser: `mode` with its spec's fixed scale and its action stats."""
+    return [Normalizer(mode, src.spec.fixed_scale, s.get("action") if s else None) for src, s in zip(sources, stats)]
+
+
+def source_stats(sources, spec: LoaderSpec, split: str, given: list[dict | None] | None) -> list[dict | None]:
+    """The stats each source is normalised with: `given` (one dict or None per source, e.g. from a checkpoint)
+    where it holds one, else those of `split` beside the data (`load_stats`)."""
+    if given is not None and len(given) != len(sources):
+        raise ValueError(f"{len(given)} stats dicts for {len(sources)} datasets")
+    required = spec.needs_stats(len(sources))
+    given = given or [None] * len(sources)
+    return [g if g is not None else load_stats(s, split, required) for s, g in zip(sources, given)]
+
+
+def tfds_sources(spec: LoaderSpec, split: str, process_index: int, process_count: int, *, images: bool = True,
+                 num_workers: int | None = None) -> list:
+    """This process's share of `split` of each of the spec's data sets, read by `TfdsSource`."""
+    from data_pipelines.source_tfds import TfdsSource
+
+    if not spec.datasets:
+        raise ValueError("no data: the loader spec names no data sets")
+    return [TfdsSource(name, spec.data_dir, split, spec.image_size, num_workers=num_workers,
+                       num_parallel_reads=spec.num_parallel_reads, skip_bad=spec.skip_bad, process_index=process_index,
+                       process_count=process_count, images=images) for name, _ in spec.datasets]
 
 
 def load_stats(source, split: str, required: bool, progress: bool = True) -> dict | None:
@@ -445,66 +443,54 @@ def load_stats(source, split: str, required: bool, progress: bool = True) -> dic
     return stats
 
 
-def make_iterator(config, split: str = "train", batch_size: int | None = None, process_index: int | None = None,
-                  process_count: int | None = None, seed: int | None = None, *, num_workers: int | None = None,
-                  prefetch: int = 2, augment: bool = True, stats: list[dict] | None = None,
-                  stats_split: str = "train") -> SeerIterator:
-    """Batches for `config` (its data.datasets or data.mixture) from TFDS datasets.
+def make_iterator(spec: LoaderSpec, split: str = "train", batch_size: int | None = None,
+                  process_index: int | None = None, process_count: int | None = None, seed: int | None = None, *,
+                  num_workers: int | None = None, prefetch: int = 2, augment: bool = True,
+                  stats: list[dict] | None = None, stats_split: str = "train") -> SeerIterator:
+    """Batches of the spec's data sets (TFDS).
 
-    batch_size is the global batch per yielded step (default train.batch_size // train.grad_accum); each
-    process gets batch_size / process_count windows from its own share of the episodes. process_index and
-    process_count default to jax.process_index() / jax.process_count(); seed to data.seed. Normalization
-    and mixture sizes use the stats of `stats_split` (the training split, also for a validation
-    iterator); `stats` (one dict or None per dataset, e.g. from a checkpoint) replaces the files beside the
-    data where given.
+    batch_size is the global batch per yielded step (default spec.batch_size); each process gets
+    batch_size / process_count windows from its own share of the episodes. process_index and process_count
+    default to jax.process_index() / jax.process_count(); seed to spec.seed. Normalization and mixture sizes
+    use the stats of `stats_split` (the training split, also for a validation iterator); `stats` (one dict
+    or None per dataset, e.g. from a checkpoint) replaces the files beside the data where given.
     augment=False gives centre crops (validation).
     """
-    from data_pipelines.source_tfds import TfdsSource
-
-    d = config.data
     pi, pc = _process(process_index, process_count)
-    entries = dataset_entries(config)
-    features = d.features_dir is not None  # frozen-feature mode: no pixels decoded
-    sources = [TfdsSource(name, d.data_dir, split, config.model.image_size, num_workers=num_workers,
-                          num_parallel_reads=d.num_parallel_reads, skip_bad=d.skip_bad, process_index=pi,
-                          process_count=pc, images=not features) for name, _ in entries]
-    if features:
+    sources = tfds_sources(spec, split, pi, pc, images=spec.features is None, num_workers=num_workers)
+    if spec.features is not None:  # frozen-feature mode: no pixels decoded
         from data_pipelines.source_features import FeatureSource
 
-        sources = [FeatureSource(src, d.features_dir, config.model) for src in sources]
-    if stats is not None and len(stats) != len(sources):
-        raise ValueError(f"{len(stats)} stats dicts for {len(sources)} datasets")
-    required = needs_stats(config, len(sources))
-    stats = [given if given is not None else load_stats(s, stats_split, required)
-             for s, given in zip(sources, stats or [None] * len(sources))]
-    return SeerIterator(sources, [w for _, w in entries], config, _per_host(config, batch_size, pc),
-                        d.seed if seed is None else seed, stats, num_workers, prefetch, augment, pi, pc)
+        sources = [FeatureSource(src, spec.features.directory, spec.features.encoder) for src in sources]
+    stats = source_stats(sources, spec, stats_split, stats)
+    return SeerIterator(sources, [w for _, w in spec.datasets], spec,
+                        per_host_batch(spec.batch_size if batch_size is None else batch_size, pc),
+                        spec.seed if seed is None else seed, stats, num_workers, prefetch, augment, pi, pc)
 
 
-def from_directory(path: str, config, data_dir: str | None = None, **kwargs) -> SeerIterator:
+def from_directory(path: str, spec: LoaderSpec, data_dir: str | None = None, **kwargs) -> SeerIterator:
     """`make_iterator` on one dataset: a builder directory, a dataset directory or a name under data_dir
     ("...@spec" picks the dataset spec)."""
-    from dataclasses import replace
-
-    data = replace(config.data, datasets=(path,), weights=(), mixture=None, data_dir=data_dir or config.data.data_dir)
-    return make_iterator(replace(config, data=data), **kwargs)
+    one = dataclasses.replace(spec, datasets=((path, 1.0),), data_dir=data_dir or spec.data_dir)
+    return make_iterator(one, **kwargs)
 
 
-def from_trajectories(trajectories, config, spec: str = "sim", name: str = "memory", batch_size: int | None = None,
-                      process_index: int = 0, process_count: int = 1, seed: int | None = None, *,
-                      num_workers: int | None = None, prefetch: int = 2, augment: bool = True) -> SeerIterator:
-    """The same iterator over in-memory `Trajectory` objects (tests, demos); `spec` gives the arm scaling
-    and gripper metadata."""
+def from_trajectories(trajectories, spec: LoaderSpec, dataset_spec: str = "sim", name: str = "memory",
+                      batch_size: int | None = None, process_index: int = 0, process_count: int = 1,
+                      seed: int | None = None, *, num_workers: int | None = None, prefetch: int = 2,
+                      augment: bool = True) -> SeerIterator:
+    """The same iterator over in-memory `Trajectory` objects (tests, demos); `dataset_spec` gives the arm
+    scaling and gripper metadata."""
     from data_pipelines.source_memory import MemorySource
 
-    d = config.data
-    src = MemorySource(list(trajectories), name, spec, config.model.image_size, d.skip_bad, process_index,
+    src = MemorySource(list(trajectories), name, dataset_spec, spec.image_size, spec.skip_bad, process_index,
                        process_count)
-    st = [stats_lib.compute(MemorySource(list(trajectories), name, spec, images=False), progress=False)] \
-        if needs_stats(config, 1) else [None]
-    return SeerIterator([src], [1.0], config, _per_host(config, batch_size, process_count),
-                        d.seed if seed is None else seed, st, num_workers, prefetch, augment,
+    st = [stats_lib.compute(MemorySource(list(trajectories), name, dataset_spec, images=False), progress=False)] \
+        if spec.needs_stats(1) else [None]
+    return SeerIterator([src], [1.0], spec, per_host_batch(spec.batch_size if batch_size is None else batch_size,
+                                                           process_count),
+                        spec.seed if seed is None else seed, st, num_workers, prefetch, augment,
                         process_index, process_count)
 
 
-__all__ = ["SeerIterator", "make_iterator", "from_directory", "from_trajectories", "check_window", "DataError"]
+__all__ = ["SeerIterator", "make_iterator", "from_directory", "from_trajectories", "LoaderSpec", "DataError"]

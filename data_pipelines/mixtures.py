@@ -3,7 +3,7 @@
 A weight multiplies a dataset's size: dataset i is sampled with probability proportional to
 w_i * N_i, N_i its number of transitions (= windows with padding masks), the way the reference's
 `s_ratio` repeats episodes and Octo's size-balanced weights work. Equal weights are uniform over
-windows. Entries are builder names looked up under `DataConfig.data_dir` ("name@spec" picks a
+windows. Entries are builder names looked up under the data directory ("name@spec" picks a
 dataset spec: a shipped name or a .toml file).
 
 `droid_oxe_magic` (the `oxe_pretrain` preset): DROID with the three OXE sets we standardize (bridge and

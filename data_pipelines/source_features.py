@@ -1,6 +1,6 @@
 """Frozen-feature training data: a data set's episodes joined with their stored MAE features.
 
-`FeatureSource(source, features_dir, model_cfg)` wraps a `TfdsSource` opened without pixels
+`FeatureSource(source, features_dir, encoder)` wraps a `TfdsSource` opened without pixels
 (`images=False`): state, action, language, fingers, filtering, bad-input handling and statistics are the
 pixel path's own. `read(positions)` joins each episode with its entry in the data set's `FeatureStore`
 (by `EpisodeIndex.key`), so the trajectories carry `vision_features` and, as `primary` / `wrist`, the
@@ -13,7 +13,7 @@ from __future__ import annotations
 import collections
 import itertools
 import threading
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Mapping
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import replace
 
@@ -28,11 +28,12 @@ LOOKAHEAD = 2  # store episodes read ahead (each can be hundreds of MB)
 class FeatureSource:
     """Episodes of one RLDS data set with their stored features (this host's share)."""
 
-    def __init__(self, source, features_dir: str, model_cfg):
+    def __init__(self, source, features_dir: str, encoder: Mapping):
+        """`encoder`: the model's values of `loader_spec.ENCODER_FIELDS`, whose shapes the store must feed."""
         if source.images:
             raise ValueError("FeatureSource reads the episodes without pixels: open the TfdsSource with images=False")
         self.source, self.store = source, FeatureStore(features_dir, source.name)
-        self.store.check_model(model_cfg)
+        self.store.check_model(encoder)
         self.name, self.spec, self.builder_dir, self.split = source.name, source.spec, source.builder_dir, source.split
         self.skip_bad, self.positions = source.skip_bad, source.positions
         self._executor = ThreadPoolExecutor(LOOKAHEAD, thread_name_prefix="seer-features")

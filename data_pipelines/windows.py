@@ -3,7 +3,7 @@
 A window starting at step s holds L frames s .. s+L-1; frames past the episode end repeat the last frame
 (and state) and are marked false in `frame_mask`. Action chunk j of window step t is action[s+t+j] for
 t < K' and j < A; chunks past the end hold zero arm values and the last gripper action (the reference's
-padding) and are false in `action_mask`. The masks are always truthful; `DataConfig.pad_mask=False` makes
+padding) and are false in `action_mask`. The masks are always truthful; `WindowSpec.pad_mask=False` makes
 the losses ignore them (the reference) and restricts starts to full windows (see `window_starts`).
 """
 

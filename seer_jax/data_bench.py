@@ -40,6 +40,7 @@ def run(args) -> dict:
     """Generate the set, measure, return (and write) the result dict."""
     from data_pipelines.loader import from_directory
     from data_pipelines.source_tfds import TfdsSource
+    from seer_jax.data_specs import loader_spec
     from seer_jax.envs.synthetic import write_synthetic
 
     workers = args.workers or os.cpu_count()
@@ -62,7 +63,7 @@ def run(args) -> dict:
             frames += len(item.trajectory)
         result["decode_frames_per_s"] = round(frames / (time.perf_counter() - t0), 1)
         # The whole iterator, steady state.
-        it = from_directory(path, cfg, batch_size=args.batch, process_index=0, process_count=1,
+        it = from_directory(path, loader_spec(cfg), batch_size=args.batch, process_index=0, process_count=1,
                             num_workers=workers)
         result["assembly"] = it.assembly
         for _ in range(args.warmup_batches):

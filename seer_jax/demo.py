@@ -82,6 +82,7 @@ def foresight_figure(ckpt_dir: Path, cfg, out: Path) -> Path:
     from PIL import Image
 
     from data_pipelines.loader import make_iterator
+    from seer_jax.data_specs import loader_spec
     from seer_jax.losses import model_inputs
     from seer_jax.model.seer import Seer
     from seer_jax.model.tokenizer import load_tokenizer
@@ -89,7 +90,7 @@ def foresight_figure(ckpt_dir: Path, cfg, out: Path) -> Path:
     from seer_jax.train.panels import foresight_panel
 
     loaded = load_checkpoint(ckpt_dir)
-    it = make_iterator(cfg, split="train[90%:]", batch_size=4, process_index=0, process_count=1, seed=1,
+    it = make_iterator(loader_spec(cfg), split="train[90%:]", batch_size=4, process_index=0, process_count=1, seed=1,
                        augment=False)
     try:
         batch = next(it)

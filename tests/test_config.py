@@ -130,8 +130,8 @@ def test_a_bad_value_is_one_line_naming_path_type_and_value(assignment, message)
 def test_mixture_weights_from_the_command_line_reach_the_mixture():
     """`data.weights=0.5,0.5` (once items of text, which mixture_probabilities could not compare) through the
     loader's entries to the sampling probabilities."""
-    from data_pipelines.loader import dataset_entries
     from data_pipelines.mixtures import mixture_probabilities
+    from seer_jax.data_specs import dataset_entries
 
     cfg = override(get_preset("tiny"), ["data.datasets=a,b", "data.weights=0.5,0.5"])
     entries = dataset_entries(cfg)

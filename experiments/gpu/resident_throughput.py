@@ -39,13 +39,14 @@ MODES = ("resident", "resident_separate", "tfds", "step_only", "resident_data", 
 def open_data(cfg, mode: str, args, batch_size: int):
     """(source, seconds to open it): the resident set (decoded, or loaded from --decoded) or the loader."""
     from seer_jax.config import override
+    from seer_jax.data_specs import loader_spec
     from seer_jax.train.loop import open_source
     from seer_jax.train.resident import ResidentSource
 
     t0 = time.perf_counter()
     tfds = mode.startswith("tfds")
     if not tfds and args.decoded:
-        src = ResidentSource.load(args.decoded, cfg, batch_size, cfg.data.seed)
+        src = ResidentSource.load(args.decoded, loader_spec(cfg), batch_size, cfg.data.seed)
     else:
         cfg = override(cfg, [f"data.resident={'off' if tfds else 'on'}"])
         src = open_source(cfg, "train", batch_size, 0, 1, cfg.data.seed)

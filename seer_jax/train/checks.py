@@ -31,8 +31,9 @@ def config_problems(cfg: Config, process_count: int = 1) -> list[str]:
                         "trains it")
     if d.features_dir:
         from data_pipelines.augment import feature_mode_conflict
+        from seer_jax.data_specs import augment_spec
 
-        conflict = feature_mode_conflict(d)
+        conflict = feature_mode_conflict(augment_spec(d), d.features_dir)
         if conflict:
             problems.append(conflict)
         if tuple(d.datasets) == ("synthetic",):

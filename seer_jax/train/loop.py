@@ -141,6 +141,7 @@ def open_source(cfg: Config, split: str, batch_size: int, process_index: int, pr
     try:
         from data_pipelines.errors import DataError
         from data_pipelines.loader import make_iterator
+        from seer_jax.data_specs import loader_spec
     except ImportError as e:
         raise TrainError(f"the data pipelines cannot be imported ({e}); install seer-jax[data]") from e
     try:
@@ -149,8 +150,8 @@ def open_source(cfg: Config, split: str, batch_size: int, process_index: int, pr
         resident = resident_source(cfg, split, batch_size, process_index, process_count, seed, stats=stats)
         if resident is not None:
             return resident
-        return make_iterator(cfg, split=split, batch_size=batch_size * process_count, process_index=process_index,
-                             process_count=process_count, seed=seed, stats=stats)
+        return make_iterator(loader_spec(cfg), split=split, batch_size=batch_size * process_count,
+                             process_index=process_index, process_count=process_count, seed=seed, stats=stats)
     except (FileNotFoundError, DataError) as e:  # a data set that is not there, or not readable as one
         raise TrainError(str(e)) from None
 
@@ -163,12 +164,13 @@ def check_feature_encoder(source, state, cfg: Config) -> None:
     from jax.experimental import multihost_utils
 
     from data_pipelines.feature_store import FeatureStoreError, encoder_fingerprint
+    from seer_jax.data_specs import encoder_config
 
     weights = multihost_utils.process_allgather(state.full_params()["vision_encoder"], tiled=True)
     fingerprint = encoder_fingerprint(weights)
     for src in source.sources:
         try:
-            src.store.check_encoder(cfg.model, fingerprint)
+            src.store.check_encoder(encoder_config(cfg.model), fingerprint)
         except FeatureStoreError as e:
             raise TrainError(str(e)) from None
 
@@ -181,9 +183,9 @@ def _dataset_splits(cfg: Config) -> dict[str, dict[str, int]] | None:
     """{data set: {split: episodes}} of `cfg` (None for --data synthetic or a data set not found)."""
     if tuple(cfg.data.datasets) == ("synthetic",):
         return None
-    from data_pipelines.loader import dataset_entries
     from data_pipelines.source_tfds import resolve_builder_dir
     from data_pipelines.tf_setup import tfds
+    from seer_jax.data_specs import dataset_entries
 
     out = {}
     for entry, _ in dataset_entries(cfg):

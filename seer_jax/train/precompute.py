@@ -69,9 +69,9 @@ def precompute_features(cfg: Config, out_dir: str, splits: Sequence[str] = ("tra
                         dtype: str = "float16", overwrite: bool = False, log: Callable[[str], None] = print) -> list:
     """Store the features of every kept episode of `splits` of each of cfg's data sets in `out_dir`;
     returns one report per (data set, split)."""
-    from data_pipelines.feature_store import FeatureStoreWriter, encoder_config, encoder_fingerprint
-    from data_pipelines.loader import dataset_entries
+    from data_pipelines.feature_store import FeatureStoreWriter, encoder_fingerprint
     from data_pipelines.source_tfds import TfdsSource
+    from seer_jax.data_specs import dataset_entries, encoder_config
 
     if batch_size < 1:
         raise ValueError(f"batch_size must be >= 1, got {batch_size}")

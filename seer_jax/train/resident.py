@@ -145,28 +145,24 @@ class ResidentSource:
     """This host's episodes of one or more data sets, decoded once into contiguous host arrays.
 
     `sources` are readers with the TFDS source's interface (`read(positions)`, `positions`, `spec`, `name`,
-    `builder_dir`, `split`); `stats` one stats dict (or None) per source, as the loader takes them.
-    Raises `NotResident` when the set outgrows `budget` while decoding.
+    `builder_dir`, `split`); `stats` one stats dict (or None) per source, as the loader takes them; `loader`
+    the loader's spec of the same data (`seer_jax.data_specs.loader_spec`). Raises `NotResident` when the set
+    outgrows `budget` while decoding.
     """
 
-    def __init__(self, sources: list, weights: list[float], config, batch_size: int, seed: int,
+    def __init__(self, sources: list, weights: list[float], loader, batch_size: int, seed: int,
                  stats: list[dict | None], augment: bool = True, process_index: int = 0, process_count: int = 1,
                  budget: Budget | None = None):
-        from data_pipelines.loader import check_window, dataset_norms
-        from data_pipelines.mixtures import mixture_probabilities
-        from seer_contract.norm_stats import Normalizer
+        from data_pipelines.loader import dataset_norms, normalizers, probabilities
 
-        d, m = config.data, config.model
-        self.config, self.sources, self.weights, self.stats = config, sources, list(weights), stats
+        self.loader, self.sources, self.weights, self.stats = loader, sources, list(weights), stats
         self.batch_size, self.seed, self.augment = batch_size, seed, augment
         self.process_index, self.process_count = process_index, process_count
-        self.window = check_window(config)
-        self.size, self.gripper_width, self.language = m.image_size, m.gripper_width, d.language
+        self.window = loader.window
+        self.size, self.gripper_width, self.language = loader.image_size, loader.gripper_width, loader.language
         self.budget = budget or Budget.measure()
-        self.normalizers = [Normalizer(d.normalization, src.spec.fixed_scale, s.get("action") if s else None)
-                            for src, s in zip(sources, stats)]
-        sizes = [s["num_transitions"] if s else len(src) for s, src in zip(stats, sources)]
-        self.probs = np.asarray(mixture_probabilities(weights, sizes) if len(sources) > 1 else [1.0])
+        self.normalizers = normalizers(sources, loader.normalization, stats)
+        self.probs = probabilities(sources, weights, stats)
         # the loader's norm-stats entries and iterator fingerprint of these data sets
         self.datasets = dataset_norms(sources, weights, self.probs, self.normalizers, stats, features=False)
         self.dataset_keys = [f"{s.name}:{s.builder_dir}:{s.split}" for s in sources]
@@ -283,28 +279,25 @@ class ResidentSource:
         meta = {k: getattr(self, k) for k in self.SAVED}
         meta.update(datasets=[e.to_json() for e in self.datasets], probs=[float(p) for p in self.probs],
                     window=vars(self.window).copy(),
-                    normalization=self.config.data.normalization)
+                    normalization=self.loader.normalization)
         np.savez_compressed(path, **self.arrays, episode_positions=self.episode_positions, episode_dataset=self.episode_dataset,
                  meta=np.asarray(json.dumps(meta)))
         return path
 
     @classmethod
-    def load(cls, path: str, config, batch_size: int, seed: int, augment: bool = True,
+    def load(cls, path: str, loader, batch_size: int, seed: int, augment: bool = True,
              budget: Budget | None = None) -> "ResidentSource":
-        """A set written by `save`, for `config` (its window, image size, normalisation and language must be
-        the saved ones)."""
-        from data_pipelines.windows import WindowSpec
+        """A set written by `save`, for the loader spec `loader` (its window, image size, normalisation and
+        language must be the saved ones)."""
         from seer_contract.norm_stats import DatasetNorm
 
         with np.load(path) as z:
             files = {k: z[k] for k in z.files}
         meta = json.loads(str(files.pop("meta")))
         self = cls.__new__(cls)
-        m, d = config.model, config.data
-        window = WindowSpec(length=d.window, supervised=m.supervised_steps, chunk=m.action_pred_steps,
-                            pad_mask=d.pad_mask)
-        want = {"window": vars(window), "size": m.image_size, "gripper_width": m.gripper_width,
-                "language": d.language, "normalization": d.normalization}
+        window = loader.window
+        want = {"window": vars(window), "size": loader.image_size, "gripper_width": loader.gripper_width,
+                "language": loader.language, "normalization": loader.normalization}
         diff = {k: (meta[k], v) for k, v in want.items() if meta[k] != v}
         if diff:
             raise ValueError(f"{path} was decoded for another config: " + ", ".join(
@@ -314,7 +307,7 @@ class ResidentSource:
         self.probs = np.asarray(meta["probs"])
         self.datasets = tuple(DatasetNorm.from_json(e) for e in meta["datasets"])
         self.window_ranges = [tuple(r) for r in self.window_ranges]
-        self.config, self.window, self.batch_size, self.seed, self.augment = config, window, batch_size, seed, augment
+        self.loader, self.window, self.batch_size, self.seed, self.augment = loader, window, batch_size, seed, augment
         self.episode_positions, self.episode_dataset = files.pop("episode_positions"), files.pop("episode_dataset")
         self.arrays = files
         self.nbytes = sum(a.nbytes for a in files.values())
@@ -331,7 +324,8 @@ class ResidentSource:
         return int(w)
 
     def spec(self, cfg) -> BatchSpec:
-        return _batch_spec(self, cfg)
+        """The batch function's static shape for `cfg`'s train step (its grad_accum micro-batches)."""
+        return _batch_spec(self, cfg.train.grad_accum)
 
     # ------------------------------------------------------------------------------------------ sampling
     def advance(self) -> np.ndarray:
@@ -365,7 +359,7 @@ class ResidentSource:
             except RuntimeError:
                 where = jax.local_devices()[0]
             self._host_arrays = jax.device_put({k: self.arrays[k] for k in DEVICE_KEYS}, where)
-            spec = self.spec(self.config)
+            spec = _batch_spec(self, 1)
             self._host_fn = jax.jit(lambda a, i: gather(a, *draw(spec, i), spec))
         batch = jax.device_get(self._host_fn(self._host_arrays, self.advance()))
         batch["instruction"] = np.asarray(self.instructions, dtype=str)[batch.pop("instruction_id")]
@@ -388,23 +382,16 @@ def open_resident(cfg, split: str, batch_size: int, process_index: int, process_
                   stats: list | None = None, augment: bool = True, stats_split: str = "train",
                   budget: Budget | None = None) -> ResidentSource:
     """The resident set of `cfg`'s data sets (this host's share of `split`); `NotResident` says why not."""
-    from data_pipelines.loader import dataset_entries, load_stats, needs_stats
-    from data_pipelines.source_tfds import TfdsSource
+    from data_pipelines.loader import source_stats, tfds_sources
+    from seer_jax.data_specs import loader_spec
 
     blocker = config_blocker(cfg)
     if blocker:
         raise NotResident(blocker)
-    d = cfg.data
-    entries = dataset_entries(cfg)
-    sources = [TfdsSource(name, d.data_dir, split, cfg.model.image_size, num_parallel_reads=d.num_parallel_reads,
-                          skip_bad=d.skip_bad, process_index=process_index, process_count=process_count)
-               for name, _ in entries]
-    if stats is not None and len(stats) != len(sources):
-        raise ValueError(f"{len(stats)} stats dicts for {len(sources)} datasets")
-    required = needs_stats(cfg, len(sources))
-    stats = [given if given is not None else load_stats(s, stats_split, required)
-             for s, given in zip(sources, stats or [None] * len(sources))]
-    return ResidentSource(sources, [w for _, w in entries], cfg, batch_size, seed, stats, augment,
+    spec = loader_spec(cfg)
+    sources = tfds_sources(spec, split, process_index, process_count)
+    stats = source_stats(sources, spec, stats_split, stats)
+    return ResidentSource(sources, [w for _, w in spec.datasets], spec, batch_size, seed, stats, augment,
                           process_index, process_count, budget)
 
 
@@ -552,12 +539,12 @@ def step_batch(arrays: dict, batch_index, spec: BatchSpec, windows=None) -> dict
     return {k: v.reshape(spec.accum, v.shape[0] // spec.accum, *v.shape[1:]) for k, v in b.items()}
 
 
-def _batch_spec(source, cfg) -> BatchSpec:
-    d = cfg.data
+def _batch_spec(source, accum: int) -> BatchSpec:
+    a = source.loader.augment
     words = tuple(int(w) for w in np.random.default_rng([source.seed, source.process_index, 7]).integers(
         0, 2**32, 2, dtype=np.uint64))
-    return BatchSpec(source.batch_size, cfg.train.grad_accum, source.window.length, source.window.supervised,
-                     source.window.chunk, source.size, (d.rgb_pad, d.gripper_pad), d.shift_mode == "per_frame",
+    return BatchSpec(source.batch_size, accum, source.window.length, source.window.supervised,
+                     source.window.chunk, source.size, tuple(a.pads), a.shift_mode == "per_frame",
                      source.augment, source.seed, source.process_index, tuple(source.window_ranges),
                      tuple(float(p) for p in source.probs), words)
 

@@ -11,6 +11,7 @@ import pytest
 from data_pipelines import assembly
 from data_pipelines.loader import from_trajectories
 from data_pipelines.schema import Trajectory
+from seer_jax.data_specs import loader_spec
 
 S = 32  # the tiny preset's image size
 
@@ -24,7 +25,7 @@ def noise_trajectory(e: int, t: int, wrist: bool = True) -> Trajectory:
 
 
 def _batches(trajs, cfg, n, **kw):
-    it = from_trajectories(trajs, cfg, batch_size=6, seed=3, num_workers=3, **kw)
+    it = from_trajectories(trajs, loader_spec(cfg), batch_size=6, seed=3, num_workers=3, **kw)
     out = [{k: np.array(v) for k, v in next(it).items()} for _ in range(n)]
     return it, out
 
@@ -69,7 +70,8 @@ def test_processes_give_the_threads_batches(tiny, monkeypatch):
 
 def test_a_dead_worker_stops_the_iterator_with_its_pid(tiny):
     trajs = [noise_trajectory(e, 12) for e in range(4)]
-    it = from_trajectories(trajs, tiny(assembly="processes"), batch_size=6, seed=0, num_workers=2, prefetch=1)
+    it = from_trajectories(trajs, loader_spec(tiny(assembly="processes")), batch_size=6, seed=0, num_workers=2,
+                           prefetch=1)
     next(it)
     victim = it._crops.pids[1]
     os.kill(victim, signal.SIGKILL)
@@ -81,17 +83,17 @@ def test_a_dead_worker_stops_the_iterator_with_its_pid(tiny):
 
 def test_auto_picks_processes_where_memfd_exists_and_threads_elsewhere(tiny, monkeypatch):
     trajs = [noise_trajectory(0, 9)]
-    it = from_trajectories(trajs, tiny(), batch_size=2)  # the default, "auto", on Linux
+    it = from_trajectories(trajs, loader_spec(tiny()), batch_size=2)  # the default, "auto", on Linux
     assert tiny().data.assembly == "auto" and it.assembly == "processes" and len(it._crops.pids) > 0
     it.close()
     monkeypatch.delattr(os, "memfd_create")
-    it = from_trajectories(trajs, tiny(), batch_size=2)
+    it = from_trajectories(trajs, loader_spec(tiny()), batch_size=2)
     assert it.assembly == "threads" and next(it)["frames"].shape == (2, 7, 2, S, S, 3)
     it.close()
     with pytest.raises(RuntimeError, match="needs Linux"):
-        from_trajectories(trajs, tiny(assembly="processes"), batch_size=2)
+        from_trajectories(trajs, loader_spec(tiny(assembly="processes")), batch_size=2)
     with pytest.raises(ValueError, match="data.assembly='fork' is not one of"):
-        from_trajectories(trajs, tiny(assembly="fork"), batch_size=2)
+        from_trajectories(trajs, loader_spec(tiny(assembly="fork")), batch_size=2)
 
 
 @pytest.mark.parametrize("mode", ["processes", "threads"])

@@ -7,6 +7,7 @@ from data_pipelines import augment as aug
 from data_pipelines.errors import DataError
 from data_pipelines.loader import from_trajectories
 from data_pipelines.schema import Trajectory
+from seer_jax.data_specs import loader_spec
 
 S = 32  # the tiny preset's image size; pads 2 (static) and 1 (wrist)
 
@@ -32,7 +33,7 @@ def _origin(state_x: float) -> tuple[int, int]:
                                            ("per_frame", "processes")])
 def test_random_shift_is_a_crop_of_the_edge_padded_frame(mode, assembly, tiny):
     trajs = [gradient_trajectory(e, 9) for e in range(3)]
-    it = from_trajectories(trajs, tiny(shift_mode=mode, assembly=assembly), batch_size=16, seed=0)
+    it = from_trajectories(trajs, loader_spec(tiny(shift_mode=mode, assembly=assembly)), batch_size=16, seed=0)
     b = next(it)
     per_window_same = []
     for i in range(16):
@@ -66,7 +67,7 @@ def test_pad_edge_is_numpys_edge_mode(pad):
 
 def test_no_augmentation_gives_the_frames(tiny):
     trajs = [gradient_trajectory(0, 5)]
-    it = from_trajectories(trajs, tiny(), batch_size=4, seed=0, augment=False)
+    it = from_trajectories(trajs, loader_spec(tiny()), batch_size=4, seed=0, augment=False)
     b = next(it)
     for i in range(4):
         _, start = _origin(b["state"][i, 0, 0])
@@ -86,7 +87,7 @@ def test_crop_and_jitter_identities_and_effect(tiny):
     brighter = aug.jitter_colors(frames, np.tile([0.1, 1.0, 1.0, 0.0], (3, 1)))
     assert 20 < brighter.mean() - frames.mean() < 27  # +0.1 of the range, clipped at 255
     trajs = [gradient_trajectory(0, 6)]
-    it = from_trajectories(trajs, tiny(crop_scale=0.5, color_jitter=True), batch_size=4, seed=0)
+    it = from_trajectories(trajs, loader_spec(tiny(crop_scale=0.5, color_jitter=True)), batch_size=4, seed=0)
     b = next(it)
     assert b["frames"].dtype == np.uint8 and b["frames"].shape == (4, 7, 2, S, S, 3)
     it.close()
@@ -96,7 +97,7 @@ def test_crop_and_jitter_identities_and_effect(tiny):
 
 def test_mean_std_normalization_uses_the_stats(tiny):
     trajs = [gradient_trajectory(e, 8) for e in range(2)]
-    it = from_trajectories(trajs, tiny(normalization="mean_std"), batch_size=8, seed=0)
+    it = from_trajectories(trajs, loader_spec(tiny(normalization="mean_std")), batch_size=8, seed=0)
     st = it.metadata["datasets"][0]["stats"]
     allact = np.concatenate([t.action for t in trajs])
     np.testing.assert_allclose(st["action"]["mean"], allact.mean(0), atol=1e-6)
@@ -117,5 +118,5 @@ def test_memory_source_validates(tiny):
     bad = gradient_trajectory(0, 4)
     bad.state[2, 1] = np.inf
     with pytest.raises(DataError, match=r"dataset .mem. episode 0 key state: non-finite value inf at step 2"):
-        it = from_trajectories([bad], tiny(), batch_size=2)
+        it = from_trajectories([bad], loader_spec(tiny()), batch_size=2)
         next(it)

@@ -6,6 +6,7 @@ import pytest
 from data_pipelines.errors import DataError
 from data_pipelines.loader import from_directory
 from data_pipelines.source_tfds import TfdsSource
+from seer_jax.data_specs import loader_spec
 from seer_jax.envs.playtable_schema import playtable_features
 from seer_jax.envs.synthetic import synthetic_episode
 from data_pipelines.tf_setup import tfds
@@ -47,7 +48,7 @@ def test_skip_bad_counts_and_reports(bad_dir, tiny):
     assert [i.trajectory is not None for i in items] == [False, True, False, True, False]
     assert all(i.bad for i in items if i.trajectory is None)
     assert "rgb_gripper[step 4]" in items[2].reason and "non-finite" in items[0].reason
-    it = from_directory(bad_dir, tiny(skip_bad=True), batch_size=12, process_index=0, process_count=1)
+    it = from_directory(bad_dir, loader_spec(tiny(skip_bad=True)), batch_size=12, process_index=0, process_count=1)
     b = next(it)
     assert b["frames"].shape[0] == 12
     counts = it.counts()[0]
@@ -56,7 +57,7 @@ def test_skip_bad_counts_and_reports(bad_dir, tiny):
 
 
 def test_bad_input_surfaces_through_the_iterator(bad_dir, tiny):
-    it = from_directory(bad_dir, tiny(), batch_size=12, process_index=0, process_count=1)
+    it = from_directory(bad_dir, loader_spec(tiny()), batch_size=12, process_index=0, process_count=1)
     with pytest.raises(DataError, match="dataset 'playtable_bad' episode"):
         for _ in range(3):
             next(it)

@@ -10,6 +10,7 @@ from data_pipelines.convert_libero import convert_libero, instruction_from_filen
 from data_pipelines.errors import DataError
 from data_pipelines.loader import from_directory
 from data_pipelines.source_tfds import TfdsSource
+from seer_jax.data_specs import loader_spec
 from rlds_fixtures import colour, write_calvin_tree, write_libero_hdf5
 
 
@@ -61,7 +62,7 @@ def test_libero_reference_orientation_and_loader(libero, tiny):
     from dataclasses import replace
     cfg = tiny()
     cfg = replace(cfg, model=replace(cfg.model, gripper_width=True))
-    it = from_directory(f"{out}/libero_10", cfg, batch_size=4, process_index=0, process_count=1)
+    it = from_directory(f"{out}/libero_10", loader_spec(cfg), batch_size=4, process_index=0, process_count=1)
     b = next(it)
     assert b["state"].shape == (4, 7, 8)  # xyz, Euler, two fingers
     assert set(np.unique(b["actions"][..., 6])) <= {0.0, 1.0}
@@ -102,7 +103,7 @@ def test_calvin_conversion(tmp_path, tiny):
     assert play.name == "calvin_play" and len(play) == 3
     steps = [i.trajectory.step.tolist() for i in play.read(play.positions)]
     assert steps == [[0, 1], [10, 11], list(range(21, 30))]
-    it = from_directory(play_dir, tiny(language="no lang"), batch_size=4, process_index=0, process_count=1)
+    it = from_directory(play_dir, loader_spec(tiny(language="no lang")), batch_size=4, process_index=0, process_count=1)
     assert next(it)["instruction"].tolist() == ["no lang"] * 4
     it.close()
 

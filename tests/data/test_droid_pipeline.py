@@ -7,6 +7,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from data_pipelines.loader import make_iterator
+from seer_jax.data_specs import loader_spec
 from rlds_fixtures import colour, droid_episode, write_droid
 
 LENGTHS = (12, 9, 15)  # episode 1 is a failure and must be filtered
@@ -48,7 +49,7 @@ def _expected_actions(e: int, start: int, kp: int, a: int):
 
 def test_droid_batches_match_the_data(droid_dir, tiny):
     cfg = tiny(datasets=(droid_dir,))
-    it = make_iterator(cfg, batch_size=9, process_index=0, process_count=1, seed=5)
+    it = make_iterator(loader_spec(cfg), batch_size=9, process_index=0, process_count=1, seed=5)
     batches = [next(it) for _ in range(3)]  # 27 windows = one epoch (12 + 15 starts)
     seen = []
     kp, a, L = cfg.model.supervised_steps, cfg.model.action_pred_steps, cfg.data.window
@@ -90,7 +91,7 @@ def test_droid_batches_match_the_data(droid_dir, tiny):
 
 def test_an_epoch_draws_every_window_once(droid_dir, tiny):
     # A pool of one trajectory at a time makes epochs contiguous: the first 27 windows are epoch 0.
-    it = make_iterator(tiny(datasets=(droid_dir,), shuffle_buffer=1), batch_size=9, process_index=0,
+    it = make_iterator(loader_spec(tiny(datasets=(droid_dir,), shuffle_buffer=1)), batch_size=9, process_index=0,
                        process_count=1, seed=3)
     x = np.concatenate([next(it)["state"][:, 0, 0] for _ in range(3)])
     seen = sorted((int(np.floor(v + 1e-6)), int(round((v - np.floor(v + 1e-6)) * 1000))) for v in x)
@@ -101,21 +102,21 @@ def test_an_epoch_draws_every_window_once(droid_dir, tiny):
 @pytest.mark.parametrize("assembly", ["threads", "processes"])
 def test_resume_reproduces_the_order_across_epochs(droid_dir, tiny, assembly):
     cfg = tiny(datasets=(droid_dir,), assembly=assembly)
-    it = make_iterator(cfg, batch_size=8, process_index=0, process_count=1, seed=1)
+    it = make_iterator(loader_spec(cfg), batch_size=8, process_index=0, process_count=1, seed=1)
     next(it)
     saved = json.loads(json.dumps(it.state()))  # JSON round trip, as in a checkpoint
     ahead = [next(it) for _ in range(5)]  # 40 windows: crosses the 27-window epoch boundary
     it.restore(saved)
     again = [next(it) for _ in range(5)]
-    fresh = make_iterator(cfg, batch_size=8, process_index=0, process_count=1, seed=1)
+    fresh = make_iterator(loader_spec(cfg), batch_size=8, process_index=0, process_count=1, seed=1)
     fresh.restore(saved)
     third = [next(fresh) for _ in range(5)]
     for x, y, z in zip(ahead, again, third):
         for k in x:
             np.testing.assert_array_equal(x[k], y[k], err_msg=k)
             np.testing.assert_array_equal(x[k], z[k], err_msg=k)
-    other = make_iterator(cfg, batch_size=8, process_index=0, process_count=1, seed=2)
-    assert not np.array_equal(next(other)["state"], next(make_iterator(cfg, batch_size=8, process_index=0,
+    other = make_iterator(loader_spec(cfg), batch_size=8, process_index=0, process_count=1, seed=2)
+    assert not np.array_equal(next(other)["state"], next(make_iterator(loader_spec(cfg), batch_size=8, process_index=0,
                                                                        process_count=1, seed=1))["state"])
     with pytest.raises(ValueError, match="was saved for"):
         other.restore(saved)
@@ -128,7 +129,7 @@ def test_hosts_read_disjoint_episodes(tmp_path, tiny):
     cfg = tiny(datasets=(path,))
     seen = []
     for host in (0, 1):
-        it = make_iterator(cfg, batch_size=8, process_index=host, process_count=2, seed=0)
+        it = make_iterator(loader_spec(cfg), batch_size=8, process_index=host, process_count=2, seed=0)
         b = next(it)
         assert b["frames"].shape[0] == 4
         seen.append({int(np.floor(x + 1e-6)) for x in next(it)["state"][:, 0, 0]} | {
@@ -136,7 +137,7 @@ def test_hosts_read_disjoint_episodes(tmp_path, tiny):
         it.close()
     assert seen[0] <= {0, 2} and seen[1] <= {1, 3}
     with pytest.raises(ValueError, match="not divisible"):
-        make_iterator(cfg, batch_size=7, process_index=0, process_count=2)
+        make_iterator(loader_spec(cfg), batch_size=7, process_index=0, process_count=2)
 
 
 @pytest.mark.parametrize("assembly", ["threads", "processes"])
@@ -144,7 +145,7 @@ def test_batch_buffers_come_back_only_once_released(droid_dir, tiny, assembly):
     import weakref
 
     cfg = tiny(datasets=(droid_dir,), assembly=assembly)
-    it = make_iterator(cfg, batch_size=8, process_index=0, process_count=1, seed=1)
+    it = make_iterator(loader_spec(cfg), batch_size=8, process_index=0, process_count=1, seed=1)
     kept = next(it)
     kept_copy = kept["frames"].copy()
     view = next(it)["frames"][2:]  # a view holds its batch's buffer too
@@ -160,7 +161,7 @@ def test_batch_buffers_come_back_only_once_released(droid_dir, tiny, assembly):
     np.testing.assert_array_equal(kept["frames"], kept_copy)
     np.testing.assert_array_equal(view, view_copy)
     # the same batches as an iterator whose batches are all kept (so every one is a fresh array)
-    other = make_iterator(cfg, batch_size=8, process_index=0, process_count=1, seed=1)
+    other = make_iterator(loader_spec(cfg), batch_size=8, process_index=0, process_count=1, seed=1)
     held = [next(other) for _ in range(14)]
     np.testing.assert_array_equal(held[0]["frames"], kept_copy)
     for a, b in zip(frames, held[2:]):

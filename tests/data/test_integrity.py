@@ -16,6 +16,7 @@ from data_pipelines.errors import CorruptRecordError
 from data_pipelines.images import encode_jpeg
 from data_pipelines.loader import from_directory
 from data_pipelines.source_tfds import TfdsSource
+from seer_jax.data_specs import loader_spec
 from seer_jax.envs.playtable_schema import playtable_features
 from seer_jax.envs.synthetic import synthetic_episode
 from data_pipelines.tf_setup import tf
@@ -112,7 +113,7 @@ def test_skip_bad_skips_and_counts_a_corrupt_record(clean, copy_of, tiny, caplog
     assert [i.trajectory is not None for i in items] == [True, False, True, False, True]
     assert items[1].bad and f"record at byte {off}" in items[1].reason
     assert any("skip_bad: skipping" in r.getMessage() and "CRC" in r.getMessage() for r in caplog.records)
-    it = from_directory(d, tiny(skip_bad=True), batch_size=8, process_index=0, process_count=1)
+    it = from_directory(d, loader_spec(tiny(skip_bad=True)), batch_size=8, process_index=0, process_count=1)
     try:
         assert next(it)["frames"].shape[0] == 8
         counts = it.counts()[0]

@@ -11,6 +11,7 @@ from data_pipelines import stats as stats_lib
 from data_pipelines.loader import make_iterator
 from data_pipelines.mixtures import get_mixture, mixture_probabilities
 from data_pipelines.source_tfds import TfdsSource
+from seer_jax.data_specs import loader_spec
 from seer_jax.envs.playtable_schema import playtable_features
 from seer_jax.envs.synthetic import synthetic_episode
 from data_pipelines.writer import write_rlds
@@ -42,7 +43,7 @@ def test_mixture_probabilities():
 def test_mixture_samples_by_size_times_weight(two_sets, tiny):
     root, a, b = two_sets
     cfg = tiny(datasets=("playtable_a", "playtable_b"), data_dir=root, weights=(1.0, 3.0))
-    it = make_iterator(cfg, batch_size=40, process_index=0, process_count=1, seed=0)
+    it = make_iterator(loader_spec(cfg), batch_size=40, process_index=0, process_count=1, seed=0)
     texts = np.concatenate([next(it)["instruction"] for _ in range(15)])
     p_a = mixture_probabilities([1.0, 3.0], [40, 20])[0]  # 0.4
     assert abs((texts == "from a").mean() - p_a) < 0.075  # 600 draws: 3 standard deviations = 0.06

@@ -14,6 +14,7 @@ from data_pipelines import standardize as std
 from data_pipelines.loader import load_stats, make_iterator
 from data_pipelines.source_tfds import TfdsSource
 from seer_jax.cli import build_parser, main
+from seer_jax.data_specs import loader_spec
 import rlds_fixtures as rf
 from test_dataset_specs import MY_ROBOT, _my_robot
 
@@ -60,7 +61,7 @@ def test_the_spec_travels_with_the_stats_and_the_checkpoint(foreign, tiny, tmp_p
     from seer_jax.model.seer import param_shapes
     from seer_jax.train.checkpoint import load_checkpoint, save_checkpoint
 
-    it = make_iterator(tiny(datasets=(f"{foreign}@{MY_ROBOT}",), normalization="q01_q99"), batch_size=4,
+    it = make_iterator(loader_spec(tiny(datasets=(f"{foreign}@{MY_ROBOT}",), normalization="q01_q99")), batch_size=4,
                        process_index=0, process_count=1)
     batch = next(it)
     meta = it.metadata

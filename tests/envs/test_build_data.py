@@ -86,9 +86,10 @@ def test_chained_windows_read_back_through_the_loader(tmp_path):
             assert s1 >= s0 + n0 and t1 != t0  # on and off alternate along the play
     from data_pipelines.loader import make_iterator
     from seer_jax.config import get_preset, override
+    from seer_jax.data_specs import loader_spec
 
     cfg = override(get_preset("tiny"), [f"data.datasets={r['chained_dir']}", "model.image_size=32"])
-    it = make_iterator(cfg, batch_size=8, process_index=0, process_count=1, seed=0)
+    it = make_iterator(loader_spec(cfg), batch_size=8, process_index=0, process_count=1, seed=0)
     try:
         seen = set(np.concatenate([next(it)["instruction"] for _ in range(3)]))
     finally:

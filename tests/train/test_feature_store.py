@@ -20,6 +20,7 @@ from test_loop import FAST
 tfds_source = pytest.importorskip("data_pipelines.source_tfds")
 from data_pipelines.feature_store import FeatureStore, FeatureStoreError, encoder_fingerprint  # noqa: E402
 from data_pipelines.loader import make_iterator  # noqa: E402
+from seer_jax.data_specs import encoder_config, loader_spec
 
 NO_SHIFT = ["data.rgb_pad=0", "data.gripper_pad=0"]  # frozen-feature mode trains without pixel augmentation
 
@@ -68,7 +69,7 @@ def test_stored_features_are_the_encoders(data):
 def test_feature_windows_are_the_pixel_windows(data):
     kw = dict(batch_size=4, process_index=0, process_count=1, seed=3, num_workers=2)
     m, n = data["pixels"].model, data["pixels"].data.future_steps
-    pix, feat = make_iterator(data["pixels"], **kw), make_iterator(data["feature_cfg"], **kw)
+    pix, feat = make_iterator(loader_spec(data["pixels"]), **kw), make_iterator(loader_spec(data["feature_cfg"]), **kw)
     try:
         for _ in range(3):  # the same windows in the same order
             a, b = next(pix), next(feat)
@@ -96,10 +97,11 @@ def test_feature_windows_are_the_pixel_windows(data):
 def test_pixel_augmentation_is_refused(data, tmp_path):
     shifted = override(data["feature_cfg"], ["data.rgb_pad=2"])
     with pytest.raises(ValueError, match="random-shifted.*data.rgb_pad=2"):
-        make_iterator(shifted, batch_size=4, process_index=0, process_count=1)
+        make_iterator(loader_spec(shifted), batch_size=4, process_index=0, process_count=1)
     with pytest.raises(TrainError, match="without pixel augmentation"):
         train(override(shifted, FAST), tmp_path / "run", stop_at=1, progress=False, tensorboard=False)
-    val = make_iterator(shifted, batch_size=4, process_index=0, process_count=1, augment=False)  # validation
+    val = make_iterator(loader_spec(shifted), batch_size=4, process_index=0, process_count=1,
+                        augment=False)  # validation
     assert next(val)["foresight_frames"].shape[-3:] == (32, 32, 3)  # stored frames, never padded
     val.close()
 
@@ -114,7 +116,7 @@ def test_a_store_of_another_encoder_is_refused(data, tmp_path):
         main(["data", "precompute-features", "--config", "tiny", "train.seed=7", "--data", data["rlds"],
               "--out", data["features"]])
     with pytest.raises(FeatureStoreError, match="no feature store"):
-        make_iterator(override(data["feature_cfg"], [f"data.features_dir={tmp_path}"]), batch_size=4,
+        make_iterator(loader_spec(override(data["feature_cfg"], [f"data.features_dir={tmp_path}"])), batch_size=4,
                       process_index=0, process_count=1)
 
 
@@ -145,10 +147,10 @@ def test_the_encoder_check_reads_the_mae_options_and_older_stores(data, tmp_path
     store = FeatureStore(data["features"], written.name)
     model = get_preset("tiny").model
     fingerprint = store.meta["encoder_fingerprint"]
-    store.check_encoder(model, fingerprint)  # the encoder that wrote it
+    store.check_encoder(encoder_config(model), fingerprint)  # the encoder that wrote it
     for field in ("model.vision_gelu=tanh", "model.vision_fp8=true"):
         with pytest.raises(FeatureStoreError, match=f"{field.split('=')[0]}: store"):
-            store.check_encoder(override(get_preset("tiny"), [field]).model, fingerprint)
+            store.check_encoder(encoder_config(override(get_preset("tiny"), [field]).model), fingerprint)
     # a store written before these fields were recorded had their defaults
     old = tmp_path / written.name
     shutil.copytree(written, old)
@@ -157,6 +159,6 @@ def test_the_encoder_check_reads_the_mae_options_and_older_stores(data, tmp_path
         meta["encoder"].pop(k)
     (old / "features.json").write_text(json.dumps(meta))
     older = FeatureStore(str(tmp_path), written.name)
-    older.check_encoder(model, fingerprint)
+    older.check_encoder(encoder_config(model), fingerprint)
     with pytest.raises(FeatureStoreError, match="model.vision_gelu: store 'exact', model 'tanh'"):
-        older.check_encoder(override(get_preset("tiny"), ["model.vision_gelu=tanh"]).model, fingerprint)
+        older.check_encoder(encoder_config(override(get_preset("tiny"), ["model.vision_gelu=tanh"]).model), fingerprint)

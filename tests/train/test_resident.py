@@ -19,6 +19,7 @@ pytest.importorskip("seer_jax.envs.synthetic")
 from data_pipelines import augment as aug  # noqa: E402
 from data_pipelines.loader import make_iterator  # noqa: E402
 from data_pipelines.windows import frame_indices  # noqa: E402
+from seer_jax.data_specs import loader_spec  # noqa: E402
 
 EPISODES, STEPS, SIZE = 4, 16, 32
 
@@ -84,7 +85,7 @@ def test_batches_equal_the_loaders_for_the_same_windows(rlds_dir, pad_mask):
     src = _resident(cfg, 8, augment=False)
     n = len(src.arrays["windows"])
     assert n == (EPISODES * STEPS if pad_mask else EPISODES * (STEPS - cfg.data.window + 1))
-    it = make_iterator(cfg, batch_size=n, process_index=0, process_count=1, augment=False, num_workers=1)
+    it = make_iterator(loader_spec(cfg), batch_size=n, process_index=0, process_count=1, augment=False, num_workers=1)
     try:
         want = next(it)  # about an epoch (the loader's epochs overlap across episodes)
     finally:
@@ -122,7 +123,7 @@ def test_batch_schema_matches_global_batches(rlds_dir):
     src = _resident(cfg, cfg.train.batch_size)
     ours = next(global_batches(src, cfg, mesh, tokenize))
     assert isinstance(src.global_batches(cfg, mesh, tokenize), res.ResidentBatches)
-    it = make_iterator(cfg, process_index=0, process_count=1, num_workers=1)
+    it = make_iterator(loader_spec(cfg), process_index=0, process_count=1, num_workers=1)
     try:
         theirs = next(GlobalBatches(it, cfg, mesh, tokenize))
         loader_batch = next(it)
