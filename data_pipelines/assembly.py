@@ -60,6 +60,11 @@ def _layout(spec: dict) -> tuple[list, int]:
     return layout, max(offset, ALIGN)
 
 
+def _address(a: np.ndarray) -> int:
+    """Where an array's data starts: the same for every array over one batch array's memory."""
+    return a.__array_interface__["data"][0]
+
+
 def _views(mm: mmap.mmap, layout: list) -> dict[str, np.ndarray]:
     return {name: np.ndarray(shape, np.dtype(dt), buffer=mm, offset=off) for name, shape, dt, off in layout}
 
@@ -91,7 +96,7 @@ class CropProcesses:
         self.frame_shapes = tuple((self.size + 2 * p, self.size + 2 * p, 3) for p in self.pads)
         self.segment_frames = segment_frames or SEGMENT_FRAMES
         self._next_key = 0
-        self._keys: dict[int, int] = {}  # id(batch array) -> key, for the arrays mapped in the workers
+        self._keys: dict[int, int] = {}  # batch array's data address -> key, for the arrays mapped in the workers
         self._unmap: list[int] = []  # keys of dropped batch arrays: unmapped once the batch in progress is done
         self.segments: list[dict[str, np.ndarray]] = []  # the arena, as the producer maps it
         self._free: list[int] = []  # free frame slots (a stack)
@@ -201,7 +206,7 @@ class CropProcesses:
         """A batch array in shared memory, mapped in every worker."""
         key, views = self._map({"a": (shape, dtype)})
         a = views["a"]
-        self._keys[id(a)] = key
+        self._keys[_address(a)] = key
         return a
 
     def leave(self, obj) -> None:
@@ -214,7 +219,7 @@ class CropProcesses:
             else:
                 self._free.extend(entry[0].tolist())
             return
-        key = self._keys.pop(id(obj), None)
+        key = self._keys.pop(_address(obj), None) if isinstance(obj, np.ndarray) else None
         if key is not None:
             self._unmap.append(key)
 
@@ -243,7 +248,7 @@ class CropProcesses:
         step = -(-n // len(self._socks))
         busy = []
         for i, lo in enumerate(range(0, n, step)):
-            self._send(i, pickle.dumps(("crop", self._keys[id(frames)], self._table_key, lo, min(lo + step, n))))
+            self._send(i, pickle.dumps(("crop", self._keys[_address(frames)], self._table_key, lo, min(lo + step, n))))
             busy.append(i)
         return busy
 

@@ -35,8 +35,8 @@ import logging
 import math
 import os
 import queue
-import sys
 import threading
+import weakref
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
@@ -59,37 +59,41 @@ log = logging.getLogger(__name__)
 
 
 class ImageBuffers:
-    """The big uint8 arrays of each batch, reused once nothing outside holds them.
+    """The big uint8 arrays of each batch, reused once the consumer has let go of them.
 
     A fresh batch array costs a page fault for every page its filling threads first touch, and the threads
-    contend on those faults; reusing the arrays avoids them (measured in docs/data.md). A buffer goes back into use only when no reference to it (or to a view of it, or to a
-    jax array sharing its memory) is left outside this pool, so a batch the consumer keeps is never
-    overwritten. `allocate` makes a new one (np.empty, or shared memory); `release` is told of every
-    array the pool drops.
+    contend on those faults; reusing the arrays avoids them. The pool owns its blocks (`allocate`: np.empty,
+    or shared memory) and lends them: each `get` makes a new flat array over a block's memory (the lease) and
+    hands out its reshape. Every array derived from what was handed out (a view, a reshape, a memoryview, a
+    jax array sharing its memory) holds the lease, so a block is free again exactly when its lease is gone,
+    which a weak reference to it tells: a batch the consumer keeps is never overwritten. At most `capacity`
+    blocks are kept; `release` is told of every block the pool drops.
     """
 
     def __init__(self, capacity: int, allocate=np.empty, release=None):
         self.capacity, self._allocate, self._release = capacity, allocate, release
-        # The first entry is held by nothing else: its reference count, read in the same loop as the
-        # others', is what "only this pool holds it" reads as on this interpreter.
-        self._arrays: list[np.ndarray] = [np.empty(0, np.uint8)]
+        self._blocks: list[np.ndarray] = []
+        self._leases: list[weakref.ref | None] = []  # per block, its last lease (None: never lent)
 
     def get(self, shape: tuple, dtype) -> np.ndarray:
-        free = None
-        for a in self._arrays:
-            refs = sys.getrefcount(a)
-            if free is None:
-                free = refs
-            elif refs <= free and a.shape == shape and a.dtype == dtype:
-                return a
-        a = self._allocate(shape, dtype)
-        older = self._arrays[1:]
-        cut = max(0, len(older) - self.capacity + 1)
+        dtype = np.dtype(dtype)
+        for i, (block, lease) in enumerate(zip(self._blocks, self._leases)):
+            if block.shape == shape and block.dtype == dtype and (lease is None or lease() is None):
+                return self._lend(i)
+        cut = max(0, len(self._blocks) - self.capacity + 1)
         if self._release is not None:
-            for dropped in older[:cut]:
+            for dropped in self._blocks[:cut]:
                 self._release(dropped)
-        self._arrays = [self._arrays[0], *older[cut:], a]
-        return a
+        self._blocks = [*self._blocks[cut:], self._allocate(shape, dtype)]
+        self._leases = [*self._leases[cut:], None]
+        return self._lend(len(self._blocks) - 1)
+
+    def _lend(self, i: int) -> np.ndarray:
+        block = self._blocks[i]
+        # Over a memoryview, not over the block: views of `lease` then name it as their base, not the block.
+        lease = np.frombuffer(memoryview(block), block.dtype)
+        self._leases[i] = weakref.ref(lease)
+        return lease.reshape(block.shape)
 
 
 class SeerIterator:

@@ -153,10 +153,11 @@ def test_batch_buffers_come_back_only_once_released(droid_dir, tiny, assembly):
     refs, frames, reused = [], [], 0
     for _ in range(12):
         f = next(it)["frames"]
-        reused += any(r() is f for r in refs)
-        refs.append(weakref.ref(f))
+        block = f.base.base.obj  # the buffer under the lent array (`loader.ImageBuffers`)
+        reused += any(r() is block for r in refs)
+        refs.append(weakref.ref(block))
         frames.append(f.copy())
-        del f  # released: its buffer may be filled again
+        del f, block  # released: its buffer may be filled again
     assert reused > 0, "no released buffer was reused"
     np.testing.assert_array_equal(kept["frames"], kept_copy)
     np.testing.assert_array_equal(view, view_copy)
