@@ -117,7 +117,7 @@ def test_commands_take_a_spec_file_and_stop_in_one_line_on_a_bad_one(foreign, tm
     assert stats_lib.find(foreign, "my_robot", "train")
 
 
-@pytest.mark.slow  # compiles the tiny train step and the exported policy step (about a minute on 2 CPU cores)
+@pytest.mark.slow  # compiles the tiny train step and the exported policy step
 def test_a_foreign_set_trains_through_a_user_written_spec_into_an_export(foreign, tmp_path, monkeypatch):
     from seer_jax.serve.runtime import load_export
     from seer_jax.train.checkpoint import load_checkpoint

@@ -124,7 +124,7 @@ def _metrics(run, split):
     return {r["step"]: r for r in map(json.loads, open(run / "metrics.jsonl")) if r["split"] == split}
 
 
-@pytest.mark.slow  # compiles the 8-device train and eval steps for pixels and features: 95 s on 2 cores
+@pytest.mark.slow  # compiles the 8-device train and eval steps for pixels and features
 def test_two_steps_from_features_match_pixels(data, tmp_path):
     kw = dict(stop_at=2, progress=False, tensorboard=False, val_split="train", eval_batches=1)
     extra = FAST + ["train.eval_every=2"]  # the validation loss and the foresight panel at step 2
