@@ -158,7 +158,7 @@ class SeerIterator:
     @property
     def norm_stats(self) -> NormStats:
         """Datasets, conventions, normalisers and stats: what a checkpoint keeps (`seer_contract.norm_stats`)."""
-        return NormStats(dataset_norms(self.sources, self.weights, self.probs, self.normalizers, self.stats,
+        return NormStats("loader", dataset_norms(self.sources, self.weights, self.probs, self.normalizers, self.stats,
                                        self.features is not None), loader=batch_context(self))
 
     @property

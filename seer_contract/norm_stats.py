@@ -142,26 +142,27 @@ class DatasetNorm:
 class NormStats:
     """The normalisation stats of a run (see the module docstring for the layouts)."""
 
-    datasets: tuple[DatasetNorm, ...] = ()
-    layout: Literal["loader", "normalizer", "absent"] = "loader"
+    layout: Literal["loader", "normalizer", "absent"] = "absent"
+    datasets: tuple[DatasetNorm, ...] = ()  # the loader layout's data sets
     # the loader layout's other keys: window, image_size, gripper_width, language, batch_size_per_process,
     # process_count, and from a resident set "resident"
     loader: dict[str, Any] = field(default_factory=dict)
+    normalization: dict | None = None  # the normalizer layout's Normalizer.metadata()
 
     @staticmethod
     def from_json(obj: Mapping | None) -> "NormStats":
         if obj is None:
-            return NormStats(layout="absent")
+            return NormStats()
         if "datasets" not in obj:
-            return NormStats((DatasetNorm(normalization=dict(obj)),), layout="normalizer")
-        return NormStats(tuple(DatasetNorm.from_json(e) for e in obj["datasets"]), "loader",
+            return NormStats("normalizer", normalization=dict(obj))
+        return NormStats("loader", tuple(DatasetNorm.from_json(e) for e in obj["datasets"] or ()),
                          {k: v for k, v in obj.items() if k != "datasets"})
 
     def to_json(self) -> dict | None:
         if self.layout == "absent":
             return None
         if self.layout == "normalizer":
-            return dict(self.datasets[0].normalization)
+            return dict(self.normalization)
         return {"datasets": [d.to_json() for d in self.datasets], **self.loader}
 
     @property
@@ -170,7 +171,7 @@ class NormStats:
 
     def stats(self) -> list[dict | None] | None:
         """Per data set, the stats to rebuild the same normalisers (a resumed run's loader takes them); None
-        for a layout without data sets."""
+        for the normalizer and absent layouts."""
         return [d.stats for d in self.datasets] if self.layout == "loader" else None
 
     def entry(self, dataset: str | None = None) -> DatasetNorm | None:
@@ -198,7 +199,7 @@ class NormStats:
         if self.layout == "normalizer":
             if dataset is not None:
                 raise ValueError(f"dataset {dataset!r} was asked for, but the stats describe a single normaliser")
-            return self.datasets[0].normalizer()
+            return Normalizer.from_metadata(self.normalization)
         return self.entry(dataset).normalizer()
 
     def arm_affine(self, dataset: str | None = None) -> dict[str, np.ndarray]:

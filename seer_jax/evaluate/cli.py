@@ -16,6 +16,7 @@ import argparse
 import json
 from pathlib import Path
 
+from seer_contract.norm_stats import NormStats
 from seer_jax.config import EvalConfig
 from seer_jax.evaluate.settings import checkpoint_config, eval_settings, settings_line
 
@@ -37,13 +38,13 @@ def training_data(norm_stats: dict | None) -> dict:
     {"variants": [...] in build order, "tasks": list or None (all 33), "records": [paths], "unknown": why the
     tasks are not known (None when they are)}."""
     out = {"variants": [], "tasks": [], "records": [], "unknown": None}
-    datasets = (norm_stats or {}).get("datasets") or []
+    datasets = NormStats.from_json(norm_stats).datasets
     if not datasets:
         out["unknown"] = "the checkpoint holds no data metadata"
     for ds in datasets:
-        record, path = _build_record(ds["builder_dir"]) if ds.get("builder_dir") else (None, None)
+        record, path = _build_record(ds.builder_dir) if ds.builder_dir else (None, None)
         if record is None:
-            out["unknown"] = f"no build_sim.json beside its data set {ds.get('builder_dir') or ds.get('name')}"
+            out["unknown"] = f"no build_sim.json beside its data set {ds.builder_dir or ds.name}"
             continue
         out["records"].append(str(path))
         out["variants"] += [v for v in record.get("variants", []) if v not in out["variants"]]

@@ -260,7 +260,7 @@ class ResidentSource:
         from data_pipelines.loader import batch_context
         from seer_contract.norm_stats import NormStats
 
-        return NormStats(self.datasets, loader={
+        return NormStats("loader", self.datasets, loader={
             **batch_context(self),
             "resident": {"placement": self.placement, "bytes": int(self.nbytes), "frames": self.num_frames,
                          "windows": self.num_windows, "counts": self.counts}}).to_json()
