@@ -3,5 +3,6 @@
 It sits below all of them and imports none of them (numpy only; jax where a function runs in a model graph):
 `batch` (the train batch: keys, shapes, dtypes, the window rule, `check_batch`), `observation` (what a
 policy step and the server take), `preprocess` (the one image preprocessing of training and inference),
-`norm_stats` (the normalisation stats saved with checkpoints and exports).
+`norm_stats` (the action normaliser of training and inference, and the stats saved with checkpoints and
+exports: `NormStats`).
 """

@@ -104,7 +104,7 @@ class Normalizer:
         """The normaliser of a `metadata()` dict (action_stats may be absent)."""
         missing = [k for k in ("mode", "fixed_scale") if k not in meta]
         if missing:
-            raise ValueError(f"norm_stats lacks {missing}; expected data_pipelines Normalizer.metadata() "
+            raise ValueError(f"norm_stats lacks {missing}; expected Normalizer.metadata() "
                              f"(mode, fixed_scale, action_stats), got keys {sorted(meta)}")
         return Normalizer(meta["mode"], tuple(meta["fixed_scale"]), meta.get("action_stats") or None)
 
