@@ -1,9 +1,10 @@
-"""A Seer `Config` -> the data pipelines' specs: the one place that reads config.data and config.model for them.
+"""A Seer `Config` -> the specs of its data: the one place that reads config.data and config.model for them.
 
 `loader_spec(cfg)` is what `data_pipelines.loader.make_iterator` / `from_directory` / `from_trajectories`
 and the resident set (`seer_jax.train.resident`) take; it is made of `window_spec(cfg)` (checked against
 what the model and the losses read), `augment_spec(cfg.data)` and, in frozen-feature mode, the encoder the
-feature stores must match (`encoder_config(cfg.model)`).
+feature stores must match (`encoder_config(cfg.model)`). `batch_spec(cfg)` is the batch contract the
+train step checks every batch against (`seer_contract.batch`).
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ from data_pipelines.augment import AugmentSpec
 from data_pipelines.loader_spec import ENCODER_FIELDS, FeatureSpec, LoaderSpec
 from data_pipelines.mixtures import get_mixture
 from data_pipelines.windows import WindowSpec
-from seer_contract.batch import window_needed
+from seer_contract.batch import BatchSpec, window_needed
 from seer_jax.config import Config, DataConfig, ModelConfig
 
 
@@ -53,6 +54,14 @@ def encoder_config(m: ModelConfig) -> dict:
     """The model's options that decide the frozen MAE's features (what a feature store records and is checked
     against)."""
     return {k: getattr(m, k) for k in ENCODER_FIELDS}
+
+
+def batch_spec(cfg: Config) -> BatchSpec:
+    """The per-host batch a config trains on (`seer_contract.batch`)."""
+    m = cfg.model
+    return BatchSpec(seq_len=m.seq_len, supervised=m.supervised_steps, future_steps=cfg.data.future_steps,
+                     chunk=m.action_pred_steps, image_size=m.image_size, state_dim=m.state_dim,
+                     num_patches=m.num_patches, vit_width=m.vit_width)
 
 
 def loader_spec(cfg: Config) -> LoaderSpec:

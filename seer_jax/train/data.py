@@ -13,17 +13,10 @@ from typing import Callable, Iterator
 import jax
 import numpy as np
 
-from seer_contract.batch import INSTRUCTION, BatchSpec, keys_of, per_host_batch
+from seer_contract.batch import INSTRUCTION, keys_of, per_host_batch
 from seer_jax import parallel
 from seer_jax.config import Config
-
-
-def batch_spec(cfg: Config) -> BatchSpec:
-    """The per-host batch a config trains on (`seer_contract.batch`)."""
-    m = cfg.model
-    return BatchSpec(seq_len=m.seq_len, supervised=m.supervised_steps, future_steps=cfg.data.future_steps,
-                     chunk=m.action_pred_steps, image_size=m.image_size, state_dim=m.state_dim,
-                     num_patches=m.num_patches, vit_width=m.vit_width)
+from seer_jax.data_specs import batch_spec
 
 
 def per_host_batch_size(cfg: Config) -> int:
