@@ -14,6 +14,7 @@ from data_pipelines import standardize as std
 from data_pipelines.loader import load_stats, make_iterator
 from data_pipelines.source_tfds import TfdsSource
 from seer_jax.cli import build_parser, main
+from seer_jax.data_specs import loader_spec
 import rlds_fixtures as rf
 from test_dataset_specs import MY_ROBOT, _my_robot
 
@@ -60,7 +61,7 @@ def test_the_spec_travels_with_the_stats_and_the_checkpoint(foreign, tiny, tmp_p
     from seer_jax.config import get_preset
     from seer_jax.model.seer import param_shapes
 
-    it = make_iterator(tiny(datasets=(f"{foreign}@{MY_ROBOT}",), normalization="q01_q99"), batch_size=4,
+    it = make_iterator(loader_spec(tiny(datasets=(f"{foreign}@{MY_ROBOT}",), normalization="q01_q99")), batch_size=4,
                        process_index=0, process_count=1)
     batch = next(it)
     meta = it.metadata
@@ -116,7 +117,7 @@ def test_commands_take_a_spec_file_and_stop_in_one_line_on_a_bad_one(foreign, tm
     assert stats_lib.find(foreign, "my_robot", "train")
 
 
-@pytest.mark.slow  # compiles the tiny train step and the exported policy step (about a minute on 2 CPU cores)
+@pytest.mark.slow  # compiles the tiny train step and the exported policy step
 def test_a_foreign_set_trains_through_a_user_written_spec_into_an_export(foreign, tmp_path, monkeypatch):
     from seer_jax.checkpoint import load_checkpoint
     from seer_jax.export.reader import load_export
