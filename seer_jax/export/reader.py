@@ -20,9 +20,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from seer_contract.norm_stats import NormStats
 from seer_jax.config import from_dict
 from seer_jax.export.format import FORMAT, ExportError, read_params, step_file
-from seer_jax.policy import InstructionEncoder, Policy, dataset_entry, init_cache, norm_arrays
+from seer_jax.policy import InstructionEncoder, Policy, init_cache, norm_arrays
 
 
 def _load_tokenizer(directory: Path) -> Callable:
@@ -65,8 +66,8 @@ class Export:
     def dataset_spec(self) -> dict | None:
         """The dataset spec the policy's actions are in (`DatasetSpec.metadata()`: units, gripper meaning, the
         whole normalized spec), or None when the export's stats do not record one."""
-        entry = dataset_entry(self.norm_stats, self.manifest["norm_dataset"])
-        return None if entry is None else entry.get("spec")
+        entry = NormStats.from_json(self.norm_stats).entry(self.manifest["norm_dataset"])
+        return None if entry is None else entry.spec
 
     @property
     def batch_sizes(self) -> list[int]:

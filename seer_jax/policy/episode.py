@@ -52,7 +52,7 @@ class Policy:
         """A jitted Flax policy. `config`: a seer_jax Config (its eval part gives the execution mode unless
         overridden); `tokenizer(texts) -> (n, 77) int32` (None: only `instruction_features` are known);
         `image_shapes` {"rgb_static": (H, W), "rgb_gripper": (H, W)} restricts the accepted camera sizes;
-        `norm_dataset` picks the dataset whose normaliser de-normalises (see `normalizer_from_stats`)."""
+        `norm_dataset` picks the dataset whose normaliser de-normalises (see `seer_contract.norm_stats.NormStats.entry`)."""
         cfg = config.model
         te = config.eval.temporal_ensembling if temporal_ensembling is None else temporal_ensembling
         temp = config.eval.ensembling_temp if ensembling_temp is None else ensembling_temp

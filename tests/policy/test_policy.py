@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from data_pipelines.images import np_resize
-from data_pipelines.normalize import Normalizer
+from seer_contract.norm_stats import Normalizer
 from seer_jax.config import CLIP_MEAN, CLIP_STD, get_preset
 from seer_jax.model.seer import Seer, clip_normalize, init_params, param_shapes
 from seer_jax.policy import (InstructionEncoder, ObservationError, Policy, ensemble, gripper_command, norm_arrays,
