@@ -1,17 +1,16 @@
-"""CLIP-style image resizing (the reference's preprocessing, minus the normalisation): resize the shorter
-side to S with bicubic (antialiased) interpolation, then centre-crop S x S. Sizes and crop offsets follow
-torchvision: the long side becomes int(S * long / short), the crop starts at round((side - S) / 2).
-
-`tf_resize` runs inside the tf.data reader; `np_resize` (PIL) serves in-memory trajectories and tools.
-Images already S x S pass through untouched. `encode_jpeg` is the writers' encoder.
+"""Frames in the data pipelines: `tf_resize`, the contract's resize (`seer_contract.images`) inside the tf.data
+reader, and `encode_jpeg`, the writers' encoder. In-memory trajectories use the contract's numpy `resize`.
 """
 
 from __future__ import annotations
 
+import functools
 import io
 
 import numpy as np
 from PIL import Image
+
+from seer_contract.images import apply_weights, frame_weights
 
 
 def encode_jpeg(image: np.ndarray, quality: int = 95) -> bytes:
@@ -21,39 +20,22 @@ def encode_jpeg(image: np.ndarray, quality: int = 95) -> bytes:
     return buf.getvalue()
 
 
-def resized_shape(h: int, w: int, size: int) -> tuple[int, int]:
-    if h <= w:
-        return size, int(size * w / h)
-    return int(size * h / w), size
-
-
-def np_resize(image: np.ndarray, size: int) -> np.ndarray:
-    """(H, W, 3) uint8 -> (S, S, 3) uint8."""
-    h, w = image.shape[:2]
-    if (h, w) == (size, size):
-        return image
-    nh, nw = resized_shape(h, w, size)
-    r = np.asarray(Image.fromarray(image).resize((nw, nh), Image.BICUBIC))
-    top, left = int(round((nh - size) / 2.0)), int(round((nw - size) / 2.0))
-    return r[top:top + size, left:left + size]
-
-
 def tf_resize(image, size: int):
-    """A decoded (H, W, 3) uint8 tensor -> (S, S, 3) uint8 tensor."""
+    """A decoded (H, W, 3) uint8 tensor -> (S, S, 3) uint8 tensor, the same pixels as `seer_contract.images.resize`.
+
+    The frame size is known only when the graph runs, so the weights come from the contract through
+    `tf.numpy_function` (cached per frame size); the two passes run as TensorFlow float32 einsums on the CPU.
+    """
     from data_pipelines.tf_setup import tf
 
     shape = tf.shape(image)
     h, w = shape[0], shape[1]
 
     def resize():
-        short = tf.minimum(h, w)
-        nh = tf.where(h <= w, size, (size * h) // short)
-        nw = tf.where(h <= w, (size * w) // short, size)
-        r = tf.image.resize(image, tf.stack([nh, nw]), method="bicubic", antialias=True)
-        r = tf.cast(tf.clip_by_value(tf.round(r), 0.0, 255.0), tf.uint8)
-        top = tf.cast(tf.round(tf.cast(nh - size, tf.float32) / 2.0), tf.int32)
-        left = tf.cast(tf.round(tf.cast(nw - size, tf.float32) / 2.0), tf.int32)
-        return r[top:top + size, left:left + size]
+        rows, cols = tf.numpy_function(functools.partial(frame_weights, size=size), [h, w],
+                                       [tf.float32, tf.float32], stateful=False)
+        x = apply_weights(tf.cast(image, tf.float32), rows, cols, tf.experimental.numpy)
+        return tf.cast(x, tf.uint8)
 
     out = tf.cond(tf.logical_and(tf.equal(h, size), tf.equal(w, size)), lambda: image, resize)
     return tf.ensure_shape(out, (size, size, 3))

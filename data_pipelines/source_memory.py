@@ -13,9 +13,9 @@ import numpy as np
 
 from data_pipelines import standardize as std
 from data_pipelines.errors import DataError
-from data_pipelines.images import np_resize
 from data_pipelines.schema import Trajectory, validate
 from data_pipelines.source_tfds import Item
+from seer_contract.images import resize
 
 
 class MemorySource:
@@ -44,7 +44,7 @@ class MemorySource:
             images = np.asarray(images)
             if images.dtype != np.uint8 or images.ndim != 4 or images.shape[-1] != 3 or len(images) == 0:
                 raise traj.error(key, f"expected uint8 (T, H, W, 3) images, got {images.dtype} {images.shape}")
-            return np.stack([np_resize(im, self.image_size) for im in images])
+            return resize(images, self.image_size)
 
         return validate(replace(traj, primary=view("primary"), wrist=view("wrist")))
 

@@ -2,6 +2,6 @@
 
 It sits below all of them and imports none of them (numpy only; jax where a function runs in a model graph):
 `batch` (the train batch: keys, shapes, dtypes, the window rule, `check_batch`), `observation` (what a
-policy step and the server take), `preprocess` (the one image preprocessing of training and inference),
+policy step and the server take), `images` (the one image resize of training and inference),
 `norm_stats` (the normalisation stats saved with checkpoints and exports).
 """

@@ -5,20 +5,20 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from seer_contract.images import apply_weights, frame_weights
+
 
 def preprocess_images(images: jax.Array, size: int) -> jax.Array:
     """(N, H, W, 3) uint8 -> (N, S, S, 3) CLIP-normalised float32.
 
-    Other sizes follow the training pipeline's geometry (`data_pipelines.images`): the shorter side is
-    resized to S (bicubic, antialiased), rounded to uint8 levels, and the centre S x S is cropped.
+    Frames of another size get the training pipeline's resize (`seer_contract.images`): the same integer
+    weights, embedded as constants of the compiled step (the shapes are static), applied with float32 einsums
+    at HIGHEST precision, so the pixels match the data pipeline's bit for bit on any backend.
     """
-    from data_pipelines.images import resized_shape
     from seer_jax.model.seer import clip_normalize
 
-    n, h, w, _ = images.shape
+    h, w = images.shape[1:3]
     if (h, w) != (size, size):
-        nh, nw = resized_shape(h, w, size)
-        x = jax.image.resize(images.astype(jnp.float32), (n, nh, nw, 3), "bicubic", antialias=True)
-        top, left = int(round((nh - size) / 2.0)), int(round((nw - size) / 2.0))
-        images = jnp.clip(jnp.round(x), 0.0, 255.0)[:, top:top + size, left:left + size]
+        rows, cols = frame_weights(h, w, size)
+        images = apply_weights(images.astype(jnp.float32), rows, cols, jnp, precision=jax.lax.Precision.HIGHEST)
     return clip_normalize(images)

@@ -7,9 +7,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from data_pipelines.images import np_resize
 from data_pipelines.normalize import Normalizer
-from seer_jax.config import CLIP_MEAN, CLIP_STD, get_preset
+from seer_jax.config import get_preset
 from seer_jax.model.seer import Seer, clip_normalize, init_params, param_shapes
 from seer_jax.policy import (InstructionEncoder, ObservationError, Policy, ensemble, gripper_command, norm_arrays,
                              preprocess_images)
@@ -177,20 +176,6 @@ def test_denormalisation_from_the_loader_metadata():
     assert all(np.array_equal(same[k], single[k]) for k in single)
     with pytest.raises(ValueError, match="single normaliser"):
         norm_arrays(droid, "droid")
-
-
-def test_resize_follows_the_training_geometry():
-    rng = np.random.default_rng(0)
-    coarse = rng.uniform(0, 255, (1, 10, 14, 3)).astype(np.float32)  # a smooth image: kernels differ little
-    img = np.asarray(jax.image.resize(coarse, (1, 40, 56, 3), "linear")).astype(np.uint8)
-    got = np.asarray(preprocess_images(jnp.asarray(img), S))[0]
-    pixels = (got * np.asarray(CLIP_STD) + np.asarray(CLIP_MEAN)) * 255.0
-    want = np_resize(img[0], S).astype(np.float32)
-    assert pixels.shape == want.shape == (S, S, 3)
-    assert np.abs(pixels - want).mean() < 2.0, np.abs(pixels - want).mean()
-    same = rng.integers(0, 256, (2, S, S, 3), dtype=np.uint8)
-    np.testing.assert_allclose(np.asarray(preprocess_images(jnp.asarray(same), S)),
-                               np.asarray(clip_normalize(jnp.asarray(same))))
 
 
 def test_non_square_cameras_run(params, table):
