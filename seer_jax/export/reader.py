@@ -2,7 +2,7 @@
 
   export = load_export("DIR")
   policy = export.policy(num_worlds=1)          # a seer_jax.policy.Policy running the exported StableHLO
-  policy.reset(); actions = policy.step(obs)     # obs as in seer_jax.policy.observation
+  policy.reset(); actions = policy.step(obs)     # obs as in seer_contract.observation
 
 The step and text encoder come from `jax.export.deserialize`; parameters are read from `params.npz` once
 and shared by every policy made from the same `Export` (a server makes one per connection). Instruction

@@ -1,6 +1,6 @@
-"""Seer as a per-episode policy over N worlds, one concern a module:
+"""Seer as a per-episode policy over N worlds, one concern a module (what a step takes is
+`seer_contract.observation`):
 
-  observation    what a step takes (`OBS_KEYS`, `ObservationError`, `check_observation`)
   instructions   instruction strings -> CLIP text features (`InstructionEncoder`)
   images         camera frames -> the model's image input (`preprocess_images`)
   normalization  de-normalisation from a checkpoint's stats (`norm_arrays`)
@@ -16,7 +16,7 @@ from seer_jax.policy.execution import ACTION_NAMES, ensemble, gripper_command, t
 from seer_jax.policy.images import preprocess_images
 from seer_jax.policy.instructions import InstructionEncoder, default_tokenizer
 from seer_jax.policy.normalization import denormalize_arm, norm_arrays, warn_if_no_stats
-from seer_jax.policy.observation import OBS_KEYS, ObservationError, check_observation
+from seer_contract.observation import OBS_KEYS, ObservationError, check_observation
 from seer_jax.policy.step import jitted_step, jitted_text, make_step_fn, make_text_fn
 
 __all__ = ["ACTION_NAMES", "OBS_KEYS", "InstructionEncoder", "ObservationError", "Policy", "check_observation",

@@ -1,7 +1,7 @@
 """`Policy`: one episode per world around a pure step function, the object eval and the server drive.
 
   policy = Policy.from_checkpoint("runs/calvin/checkpoints", num_worlds=N)   # or Policy.from_params(...)
-  policy.reset(done_mask=None); actions = policy.step(obs)                    # obs: seer_jax.policy.observation
+  policy.reset(done_mask=None); actions = policy.step(obs)                    # obs: seer_contract.observation
 
 It holds the episode state (the step's cache, per-world text features, pending resets). An export builds
 the same object around its deserialised step (`seer_jax.export.reader.Export.policy`).
@@ -18,7 +18,7 @@ import numpy as np
 from seer_jax.policy.cache import init_cache
 from seer_jax.policy.instructions import InstructionEncoder, default_tokenizer
 from seer_jax.policy.normalization import norm_arrays, warn_if_no_stats
-from seer_jax.policy.observation import check_observation
+from seer_contract.observation import check_observation
 from seer_jax.policy.step import jitted_step, jitted_text
 
 

@@ -7,7 +7,7 @@ from typing import Callable, Mapping, Sequence
 
 import numpy as np
 
-from seer_jax.policy.observation import ObservationError
+from seer_contract.observation import ObservationError
 
 
 class InstructionEncoder:
