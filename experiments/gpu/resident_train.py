@@ -56,8 +56,9 @@ def main(argv=None) -> int:
 
     from dataclasses import replace
 
-    from seer_jax.provenance import environment
     from seer_jax.config import get_preset, override, to_dict
+    from seer_jax.data_specs import loader_spec
+    from seer_jax.provenance import environment
     from seer_jax.train.loop import train
     from seer_jax.train.resident import ResidentSource
 
@@ -70,7 +71,7 @@ def main(argv=None) -> int:
     def make_source(cfg, split, batch_size, process_index, process_count, seed, stats=None):
         if process_count != 1:
             raise SystemExit("resident_train.py runs on one process")
-        return ResidentSource.load(files[split], cfg, batch_size, seed, augment=split == "train")
+        return ResidentSource.load(files[split], loader_spec(cfg), batch_size, seed, augment=split == "train")
 
     t0 = time.perf_counter()
     result = train(cfg, args.out, make_source=make_source, train_split="train", val_split="val", progress=False)
