@@ -154,6 +154,7 @@ def test_jit_forward_and_loss_cpu_preset_batch_8():
     _forward_and_loss("tiny", 8)
 
 
+@pytest.mark.slow  # the paper's full shape on the CPU; the tiny shape above runs the same code by default
 def test_jit_forward_and_loss_seer_batch_1():
     _forward_and_loss("seer", 1)
 
