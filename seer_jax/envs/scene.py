@@ -11,7 +11,7 @@ Layout (metres; the robot stands at -y and looks toward +y, so "left" is -x):
     blocks      red, blue and pink boxes of different shapes (free joints)
     gripper     one body with three slide and three hinge joints (x, y, z, then yaw, pitch, roll), driven
                 by position actuators, and two finger bodies on slide joints: a shallow tree (depth 2),
-                which MJX steps fast on CPU and GPU (a 7-link arm would be ~500x slower on CPU)
+                which MJX steps fast on CPU and GPU (a deep 7-link arm chain costs far more per step)
 
 Only the fingers and the objects collide, by contype/conaffinity bits: blocks have contype 1 and
 fingers contype 2; a geom's conaffinity says what touches it: 1 = blocks (drawer box, shelf, cabinet

@@ -32,9 +32,9 @@ E4M3_MAX = float(jnp.finfo(jnp.float8_e4m3fn).max)  # 448
 def fp8_round_trip(x: jax.Array) -> jax.Array:
     """`x` quantised to float8_e4m3fn under one dynamic scale (its absolute maximum maps to 448) and
     dequantised back to x's dtype. Fed to a matmul, this is the pattern XLA's GPU GEMM rewriter is meant to
-    turn into an FP8 cuBLASLt matmul on Hopper; jax 0.11.2 on an H100 did not (it runs as written, beside a
-    bf16 matmul: `experiments/gpu/fp8_gemms.py`). The scale is rounded to x's dtype first, so quantising
-    and dequantising use the same value."""
+    turn into an FP8 cuBLASLt matmul on Hopper; whether it does on a given jax/XLA is what
+    `experiments/gpu/fp8_gemms.py` checks (`experiments/results/perf.md`). The scale is rounded to x's dtype
+    first, so quantising and dequantising use the same value."""
     amax = jnp.max(jnp.abs(x)).astype(jnp.float32)
     scale = jnp.where(amax > 0, amax / E4M3_MAX, 1.0).astype(x.dtype)
     q = jnp.clip(x.astype(jnp.float32) / scale.astype(jnp.float32), -E4M3_MAX, E4M3_MAX).astype(jnp.float8_e4m3fn)
