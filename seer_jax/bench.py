@@ -118,9 +118,10 @@ def profile(compiled, fn, calls: int) -> dict:
 
 
 def random_batch(cfg: Config, batch_size: int, frozen_features: bool, sharding) -> dict:
-    """A train-step batch (accum 1) of random data, placed on the devices: pixels, or (frozen features) what
-    a feature store gives: float16 MAE features of the K frames and the foresight frames, no pixels."""
-    from seer_contract.batch import FEATURES, FORESIGHT, FRAMES, window_needed
+    """A train-step batch (accum 1) of random data, placed on the devices: pixels (of clips of
+    data.windows_per_clip windows where that is > 1), or (frozen features) what a feature store gives: float16
+    MAE features of the K frames and the foresight frames, no pixels."""
+    from seer_contract.batch import CLIP_FRAMES, FEATURES, FORESIGHT, FRAMES, window_needed
 
     m = cfg.model
     window = max(cfg.data.window, window_needed(m.seq_len, m.supervised_steps, cfg.data.future_steps))
@@ -129,11 +130,17 @@ def random_batch(cfg: Config, batch_size: int, frozen_features: bool, sharding) 
     ks = jax.random.split(key, 6)
     b = (1, batch_size)
 
+    g = cfg.data.windows_per_clip
+    if g > 1 and (frozen_features or batch_size % g):
+        raise ValueError(f"data.windows_per_clip={g} takes pixel batches of whole clips; batch {batch_size}"
+                         f"{', frozen features' if frozen_features else ''}")
+    key_, lead = ((FORESIGHT, (*b, kp)) if frozen_features else (FRAMES, (*b, window)) if g == 1
+                  else (CLIP_FRAMES, (1, batch_size // g, g + window - 1)))
+
     def make():
-        frames = kp if frozen_features else window
         batch = {
-            FORESIGHT if frozen_features else FRAMES: jax.random.randint(
-                ks[0], (*b, frames, 2, m.image_size, m.image_size, 3), 0, 256, jnp.int32).astype(jnp.uint8),
+            key_: jax.random.randint(
+                ks[0], (*lead, 2, m.image_size, m.image_size, 3), 0, 256, jnp.int32).astype(jnp.uint8),
             "frame_mask": jnp.ones((*b, window), bool),
             "state": jax.random.normal(ks[1], (*b, window, m.state_dim)),
             "actions": jnp.concatenate([jax.random.uniform(ks[2], (*b, kp, a, 6), minval=-1, maxval=1),
@@ -186,6 +193,7 @@ def bench_train(cfg: Config, batch_size: int, steps: int, warmup: int, frozen_fe
         "kind": "train", **env,
         "config": {"preset": cfg.name, "batch_size": batch_size, "precision": cfg.train.precision,
                    "attention_impl": cfg.model.attention_impl, "frozen_features": frozen_features,
+                   "windows_per_clip": cfg.data.windows_per_clip,
                    "mesh": dict(mesh.shape), "full": to_dict(cfg)},
         "steps_timed": steps, "warmup": warmup, "compile_s": compile_s,
         **step_stats(times, (10, 90)),

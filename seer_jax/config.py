@@ -174,10 +174,16 @@ class DataConfig:
     # gathered inside the jitted step (`seer_jax.train.resident`): "on", "off" (the TFDS loader), or "auto"
     # (resident when the config allows it and the set fits the memory budget).
     resident: Resident = "auto"
+    # G: draw a batch as clips of G windows of one episode starting at consecutive steps (G + L - 1 frames),
+    # each frame encoded by the vision encoder once for all the windows holding it, and shifted alike in them
+    # (`seer_contract.batch`). 1: separate windows. G > 1 needs the resident data path and per-frame shifts.
+    windows_per_clip: int = 1
     seed: int = 42
 
     def __post_init__(self):
         check_choices(self)
+        if self.windows_per_clip < 1:
+            raise ValueError(f"data.windows_per_clip={self.windows_per_clip} must be >= 1 (1: separate windows)")
 
 
 @dataclass(frozen=True)

@@ -61,7 +61,7 @@ def batch_spec(cfg: Config) -> BatchSpec:
     m = cfg.model
     return BatchSpec(seq_len=m.seq_len, supervised=m.supervised_steps, future_steps=cfg.data.future_steps,
                      chunk=m.action_pred_steps, image_size=m.image_size, state_dim=m.state_dim,
-                     num_patches=m.num_patches, vit_width=m.vit_width)
+                     num_patches=m.num_patches, vit_width=m.vit_width, windows_per_clip=cfg.data.windows_per_clip)
 
 
 def loader_spec(cfg: Config) -> LoaderSpec:

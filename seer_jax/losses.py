@@ -6,7 +6,8 @@
             mean of the two views; weight `image_weight` (reference 0.1, paper 0.5)
 Only the first K' = K - atten_goal timesteps are supervised. Masks mark real (not padded) targets; with
 all-true masks every loss equals the reference's plain mean. The foresight targets are the window's
-frames[:, n:n+K'], or, in a frozen-feature batch (no pixels for the model), its `foresight_frames`.
+frames[:, n:n+K'], or, in a frozen-feature batch (no pixels for the model), its `foresight_frames`, or, in a
+clip batch, the same frames of each window taken from its clip.
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from seer_contract.batch import FORESIGHT
+from seer_contract.batch import CLIP_FRAMES, FORESIGHT, clip_windows, windows_per_clip
 from seer_jax.config import ModelConfig, TrainConfig
 from seer_jax.model.seer import clip_normalize
 
@@ -77,6 +78,8 @@ def foresight_frames(batch: dict, supervised: int, future_steps: int) -> jax.Arr
     if FORESIGHT in batch:
         return batch[FORESIGHT]
     kp, n = supervised, future_steps
+    if CLIP_FRAMES in batch:
+        return clip_windows(batch[CLIP_FRAMES], windows_per_clip(batch), n, kp)
     frames = batch["frames"][:, n:n + kp]
     if frames.shape[1] != kp:
         raise ValueError(f"the window holds {batch['frames'].shape[1]} frames; foresight needs {kp + n} "

@@ -7,7 +7,8 @@ Shapes (B batch, K history, H = W = image size, P patches, Q latents, No [FRS] p
 The encoders (MAE ViT; CLIP text tower or a learned bag of token embeddings) live in the parameter tree as
 `vision_encoder` and `text_encoder`; training freezes those not in `train.train_encoders` by holding them out
 of the optimizer (`split_frozen`). The text is encoded once per sample.
-The stages are separate methods so a policy can cache per-frame tokens (`encode_images`) across steps.
+The stages are separate methods so a policy can cache per-frame tokens (`encode_images`) across steps, and
+training on clips of overlapping windows encodes each clip frame once (`clip_vision_features`).
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import linen as nn
 
+from seer_contract.batch import clip_windows
 from seer_jax.config import CLIP_MEAN, CLIP_STD, ENCODERS, VISION_GELU, ModelConfig
 from seer_jax.model import attention_mask
 from seer_jax.model.backbone import GPT2Backbone
@@ -75,6 +77,15 @@ class Seer(nn.Module):
             raise ValueError(f"images must be (B, K, 2, {c.image_size}, {c.image_size}, 3), got {images.shape}")
         feats = self.vision_encoder(images.reshape(b * k * 2, h, w, ch))
         return feats.reshape(b, k, 2, *feats.shape[1:])
+
+    def clip_vision_features(self, clips, windows_per_clip: int):
+        """clips (C, F, 2, H, W, 3) of G = `windows_per_clip` windows each (`seer_contract.batch`), F >= G + K - 1
+        -> MAE features of every window's K frames (C G, K, 2, 1 + P, width): each of a clip's first G + K - 1
+        frames (those the windows read) runs through the encoder once."""
+        k, g = self.cfg.seq_len, windows_per_clip
+        if clips.shape[1] < g + k - 1:
+            raise ValueError(f"clips of {clips.shape[1]} frames hold no {g} windows of K={k} frames")
+        return clip_windows(self.vision_features(clips[:, :g + k - 1]), g, 0, k)
 
     def encode_vision_features(self, feats):
         """MAE features (B, K, 2, 1 + P, width) -> group-A image tokens (B, K, 2Q + 2, D):

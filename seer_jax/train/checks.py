@@ -19,6 +19,17 @@ def config_problems(cfg: Config, process_count: int = 1) -> list[str]:
     if micro_batch(t.batch_size, t.grad_accum, process_count) is None:
         problems.append(f"train.batch_size={t.batch_size} must be divisible by train.grad_accum={t.grad_accum} x "
                         f"{process_count} processes")
+    elif t.batch_size % (t.grad_accum * process_count * d.windows_per_clip):
+        problems.append(f"train.batch_size={t.batch_size} must be divisible by train.grad_accum={t.grad_accum} x "
+                        f"{process_count} processes x data.windows_per_clip={d.windows_per_clip}: every "
+                        f"micro-batch holds whole clips")
+    if d.windows_per_clip > 1:
+        if d.shift_mode != "per_frame":
+            problems.append(f"data.windows_per_clip={d.windows_per_clip} shares frames between windows, so it needs "
+                            f"data.shift_mode=per_frame (a shift per window would differ on a shared frame)")
+        if d.features_dir or tuple(d.datasets) == ("synthetic",):
+            problems.append(f"data.windows_per_clip={d.windows_per_clip} needs the resident data path "
+                            f"(data.resident); frozen features and --data synthetic give separate windows")
     need = window_needed(m.seq_len, m.supervised_steps, d.future_steps)
     if d.window < need:
         problems.append(f"data.window={d.window} < {need} = max(K={m.seq_len}, K'={m.supervised_steps} + "

@@ -93,6 +93,10 @@ def check_config(cfg: Config) -> None:
         if shards and micro % shards:
             problems.append(f"the micro-batch train.batch_size / train.grad_accum = {micro} must be divisible by the "
                             f"{shards} devices of the mesh")
+        clips = micro // cfg.data.windows_per_clip
+        if shards and cfg.data.windows_per_clip > 1 and clips % shards:
+            problems.append(f"the micro-batch's {clips} clips (train.batch_size / train.grad_accum / "
+                            f"data.windows_per_clip) must be divisible by the {shards} devices of the mesh")
     if problems:
         raise TrainError("the config cannot train:\n  " + "\n  ".join(problems))
 
@@ -149,6 +153,10 @@ def open_source(cfg: Config, split: str, batch_size: int, process_index: int, pr
         resident = resident_source(cfg, split, batch_size, process_index, process_count, seed, stats=stats)
         if resident is not None:
             return resident
+        if cfg.data.windows_per_clip > 1:
+            raise TrainError(f"data.windows_per_clip={cfg.data.windows_per_clip} needs the resident data path, but "
+                             f"{split!r} is read by the TFDS loader (data.resident={cfg.data.resident}), which gives "
+                             f"separate windows: set data.resident=on or data.windows_per_clip=1")
         return make_iterator(loader_spec(cfg), split=split, batch_size=batch_size * process_count,
                              process_index=process_index, process_count=process_count, seed=seed, stats=stats)
     except (FileNotFoundError, DataError) as e:  # a data set that is not there, or not readable as one

@@ -13,24 +13,28 @@ decoded once, through the loader's own reading, standardize and normalize code (
   options, num_options  int32      per window, the ids of its distinct instructions (`window_instructions`)
   instructions                     the strings behind those ids (id 0 is "", a window without one)
 
-and placed on the devices (replicated), or, when it does not fit them, kept in host memory.
+and placed on the devices (replicated), or, when it does not fit them, kept in host memory. Beside them,
+`clips` int32 (C,): the first window row of every clip of G = `data.windows_per_clip` windows (`clip_rows`;
+with G = 1 every window is its own clip).
 `ResidentBatches` makes the train step's batch (`GlobalBatches`' keys, dtypes and shapes) in one jitted
 function of (arrays, batch index): it samples the windows, gathers frames, state and action chunks with
 the loader's padding rule (frames past the end repeat the last one, masked; chunks past the end hold zero
 arm values and the last gripper target, masked), applies the random shift (edge padding, an S x S crop at
 offsets drawn from {1, ..., 2 pad}, per frame or per window: the same maths and range as
 `data_pipelines.augment`, whose range never shifts by -pad; a change of it belongs there and here at once)
-and picks each window's instruction with the loader's rule. `fuse` puts that function and the train step
+and picks each window's instruction with the loader's rule. With G > 1 a batch of B windows is B / G clips:
+the G + L - 1 frames of each clip are gathered and shifted once (`clip_frames`, offsets per clip frame, so a
+frame shared by windows has the same pixels in each), the per-window keys as for separate windows. `fuse` puts that function and the train step
 into one jitted call. The source itself iterates per-host batches in the loader's schema (numpy,
 instruction strings, `episode_step`), gathered by the same function on the CPU: what `GlobalBatches` takes,
 for validation and for a set in host memory. `save` / `load` keep a decoded set as one .npz, for machines
 without TensorFlow.
 
-Sampling. One data set: shuffled epochs, as the loader: each epoch visits every window of this host once,
-in an order that is a pseudo-random permutation of the windows (a swap-or-not shuffle keyed by seed, host
+Sampling. One data set: shuffled epochs, as the loader: each epoch visits every clip (every window, at
+G = 1) of this host once, in an order that is a pseudo-random permutation of the clips (a swap-or-not shuffle keyed by seed, host
 and epoch, computed per element inside jit). The loader's order is only approximately random (a shuffle
 buffer of decoded episodes); this one is uniform over the whole set. Several data sets: each sample picks
-its data set with the loader's mixture probabilities, then a window of it uniformly (with replacement;
+its data set with the loader's mixture probabilities, then a clip of it uniformly (with replacement;
 the loader keeps epochs per data set). Augmentation and instruction choice are drawn from
 fold_in(key(seed), host, batch index). The sampler's state is the batch index, so resuming at a batch
 index gives the same batches; the loader's iterator state cannot be resumed here, nor this one there.
@@ -51,6 +55,8 @@ from dataclasses import dataclass
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+from seer_contract.batch import CLIP_FRAMES, FRAMES
 
 STATE_FORMAT = "seer-jax/resident-state/1"
 DEVICE_SHARE = 0.4  # of one accelerator's memory: the rest is the training's
@@ -141,6 +147,22 @@ def _options(language: np.ndarray, starts: np.ndarray, length: int, ids: dict) -
     return [[ids.setdefault(t, len(ids)) for t in window_instructions(language, int(s), length)] for s in starts]
 
 
+def clip_rows(episodes: np.ndarray, windows_per_clip: int) -> np.ndarray:
+    """The first window rows of the clips of G = `windows_per_clip` windows, for window rows of `episodes`
+    (each episode's windows are consecutive rows at consecutive starts): clips tile each episode's windows,
+    the last one moved back to end at the episode's last window (repeating up to G - 1 windows of the clip
+    before it), so every window of a clip is one of the loader's windows; an episode of fewer than G windows
+    has none. G = 1: every row."""
+    g, out = windows_per_clip, []
+    cuts = np.flatnonzero(np.diff(episodes)) + 1
+    for lo, hi in zip([0, *cuts], [*cuts, len(episodes)]):
+        if hi - lo < g:
+            continue
+        first = np.arange(0, hi - lo - g + 1, g)
+        out.append(lo + (first if first[-1] == hi - lo - g else np.append(first, hi - lo - g)))
+    return np.concatenate(out) if out else np.zeros(0, np.int64)
+
+
 class ResidentSource:
     """This host's episodes of one or more data sets, decoded once into contiguous host arrays.
 
@@ -152,7 +174,7 @@ class ResidentSource:
 
     def __init__(self, sources: list, weights: list[float], loader, batch_size: int, seed: int,
                  stats: list[dict | None], augment: bool = True, process_index: int = 0, process_count: int = 1,
-                 budget: Budget | None = None):
+                 budget: Budget | None = None, windows_per_clip: int = 1):
         from data_pipelines.loader import dataset_norms, normalizers, probabilities
 
         self.loader, self.sources, self.weights, self.stats = loader, sources, list(weights), stats
@@ -169,6 +191,7 @@ class ResidentSource:
         self.batch_index = 0
         self._host_arrays = self._host_fn = None
         self._decode()
+        self._make_clips(windows_per_clip)
 
     def _decode(self) -> None:
         from data_pipelines.errors import DataError
@@ -245,6 +268,29 @@ class ResidentSource:
         self.num_frames, self.num_windows = len(self.arrays["frames"]), len(self.arrays["windows"])
         self.placement = self._place(self.nbytes)
 
+    def _make_clips(self, windows_per_clip: int) -> None:
+        """The clips of G = `windows_per_clip` windows (`clip_rows`), per data set; a ValueError where a data set
+        has none."""
+        if windows_per_clip < 1 or self.batch_size % windows_per_clip:
+            raise ValueError(f"data.windows_per_clip={windows_per_clip} must be >= 1 and divide the batch of "
+                             f"{self.batch_size} windows")
+        self.windows_per_clip = windows_per_clip
+        clips, self.clip_ranges, n = [], [], 0
+        for (lo, hi), counts in zip(self.window_ranges, self.counts):
+            rows = clip_rows(self.arrays["windows"][lo:hi, 0], windows_per_clip) + lo
+            if not len(rows):
+                raise ValueError(f"data set {counts['dataset']}: no episode has data.windows_per_clip="
+                                 f"{windows_per_clip} windows")
+            clips.append(rows)
+            self.clip_ranges.append((n, n + len(rows)))
+            n += len(rows)
+        self.clips = np.concatenate(clips).astype(np.int32)
+        self.num_clips = len(self.clips)
+
+    def device_arrays(self) -> dict:
+        """The arrays the batch function reads (`gather`)."""
+        return {**{k: self.arrays[k] for k in DEVICE_KEYS}, "clips": self.clips}
+
     def _place(self, nbytes: int, estimate: bool = False) -> str:
         """Where a set of `nbytes` goes ("device" or "host"); `NotResident` when it fits neither."""
         where = self.budget.placement(nbytes)
@@ -266,9 +312,10 @@ class ResidentSource:
                          "windows": self.num_windows, "counts": self.counts}}).to_json()
 
     def fingerprint(self) -> dict:
+        clip = {"windows_per_clip": self.windows_per_clip} if self.windows_per_clip > 1 else {}  # G = 1: as before
         return {"datasets": self.dataset_keys, "batch_size": self.batch_size, "seed": self.seed,
                 "window": self.window.length, "process_index": self.process_index,
-                "process_count": self.process_count}
+                "process_count": self.process_count, **clip}
 
     # ------------------------------------------------------------------------------------------ on disk
     SAVED = ("datasets", "dataset_keys", "probs", "counts", "window_ranges", "instructions", "size",
@@ -286,7 +333,7 @@ class ResidentSource:
 
     @classmethod
     def load(cls, path: str, loader, batch_size: int, seed: int, augment: bool = True,
-             budget: Budget | None = None) -> "ResidentSource":
+             budget: Budget | None = None, windows_per_clip: int = 1) -> "ResidentSource":
         """A set written by `save`, for the loader spec `loader` (its window, image size, normalisation and
         language must be the saved ones)."""
         from seer_contract.norm_stats import DatasetNorm
@@ -315,6 +362,7 @@ class ResidentSource:
         self.budget = budget or Budget.measure()
         self.placement = self._place(self.nbytes)
         self.batch_index, self._host_arrays, self._host_fn = 0, None, None
+        self._make_clips(windows_per_clip)
         return self
 
     def window_id(self, dataset: int, position: int, start: int) -> int:
@@ -329,11 +377,11 @@ class ResidentSource:
 
     # ------------------------------------------------------------------------------------------ sampling
     def advance(self) -> np.ndarray:
-        """The next batch's [index, epoch, offset in the epoch of its first window] (int32), consumed."""
-        i = self.batch_index
+        """The next batch's [index, epoch, offset in the epoch of its first clip] (int32), consumed."""
+        i, per = self.batch_index, self.batch_size // self.windows_per_clip
         self.batch_index += 1
-        n = self.num_windows
-        return np.asarray([i, i * self.batch_size // n, i * self.batch_size % n], np.int32)
+        n = self.num_clips
+        return np.asarray([i, i * per // n, i * per % n], np.int32)
 
     def state(self) -> dict:
         return {"format": STATE_FORMAT, "fingerprint": self.fingerprint(), "batch_index": self.batch_index}
@@ -358,7 +406,7 @@ class ResidentSource:
                 where = jax.devices("cpu")[0]
             except RuntimeError:
                 where = jax.local_devices()[0]
-            self._host_arrays = jax.device_put({k: self.arrays[k] for k in DEVICE_KEYS}, where)
+            self._host_arrays = jax.device_put(self.device_arrays(), where)
             spec = _batch_spec(self, 1)
             self._host_fn = jax.jit(lambda a, i: gather(a, *draw(spec, i), spec))
         batch = jax.device_get(self._host_fn(self._host_arrays, self.advance()))
@@ -392,7 +440,7 @@ def open_resident(cfg, split: str, batch_size: int, process_index: int, process_
     sources = tfds_sources(spec, split, process_index, process_count)
     stats = source_stats(sources, spec, stats_split, stats)
     return ResidentSource(sources, [w for _, w in spec.datasets], spec, batch_size, seed, stats, augment,
-                          process_index, process_count, budget)
+                          process_index, process_count, budget, cfg.data.windows_per_clip)
 
 
 def resident_source(cfg, split: str, batch_size: int, process_index: int, process_count: int, seed: int,
@@ -411,8 +459,9 @@ def resident_source(cfg, split: str, batch_size: int, process_index: int, proces
             print(f"data.resident=auto: {split!r} is read by the TFDS loader: {e}", flush=True)
         return None
     if process_index == 0:
+        clips = f", {src.num_clips} clips of {src.windows_per_clip}" if src.windows_per_clip > 1 else ""
         print(f"data.resident: {split!r} held in {src.placement} memory: {src.num_frames} frames, "
-              f"{src.num_windows} windows, {src.nbytes / 2**20:.1f} MiB", flush=True)
+              f"{src.num_windows} windows{clips}, {src.nbytes / 2**20:.1f} MiB", flush=True)
     return src
 
 
@@ -448,8 +497,9 @@ def shuffle_index(x, epoch, words: tuple[int, int], n: int, rounds: int = SHUFFL
 class BatchSpec:
     """The static shape of a resident batch function."""
 
-    batch: int  # this host's samples per step
+    batch: int  # this host's windows per step
     accum: int
+    windows_per_clip: int  # G
     length: int  # L frames
     supervised: int  # K'
     chunk: int  # A
@@ -459,39 +509,40 @@ class BatchSpec:
     augment: bool
     seed: int
     process_index: int
-    window_ranges: tuple[tuple[int, int], ...]
+    clip_ranges: tuple[tuple[int, int], ...]  # per data set, its rows of `clips`
     probs: tuple[float, ...]
     words: tuple[int, int]
 
 
 def draw(spec: BatchSpec, batch_index):
-    """(windows (B,) int32, offsets (B, L, 2, 2) int32, lang_u (B,) float32) of batch `batch_index`:
-    data[0] = batch index, data[1:] = (epoch, offset in it) of its first sample."""
-    B, L = spec.batch, spec.length
+    """(clips (C,) int32, offsets (C, G + L - 1, 2, 2) int32, lang_u (B,) float32) of batch `batch_index`, C =
+    B / G clips (G = 1: windows): data[0] = batch index, data[1:] = (epoch, offset in it) of its first clip."""
+    B, G = spec.batch, spec.windows_per_clip
+    C, F = B // G, G + spec.length - 1
     key = jax.random.fold_in(jax.random.fold_in(jax.random.key(spec.seed), spec.process_index), batch_index[0])
     k_win, k_ds, k_lang, *k_views = jax.random.split(key, 5)
-    if len(spec.window_ranges) == 1:
-        n = spec.window_ranges[0][1]
-        o = batch_index[2] + jnp.arange(B, dtype=jnp.int32)
-        win = shuffle_index(o % n, batch_index[1] + o // n, spec.words, n).astype(jnp.int32)
+    if len(spec.clip_ranges) == 1:
+        n = spec.clip_ranges[0][1]
+        o = batch_index[2] + jnp.arange(C, dtype=jnp.int32)
+        clip = shuffle_index(o % n, batch_index[1] + o // n, spec.words, n).astype(jnp.int32)
     else:
-        lo = jnp.asarray([a for a, _ in spec.window_ranges], jnp.int32)
-        size = jnp.asarray([b - a for a, b in spec.window_ranges], jnp.int32)
-        ds = jax.random.choice(k_ds, len(spec.probs), (B,), p=jnp.asarray(spec.probs, jnp.float32))
-        win = lo[ds] + jax.random.randint(k_win, (B,), 0, size[ds])
-    per = L if spec.per_frame else 1
+        lo = jnp.asarray([a for a, _ in spec.clip_ranges], jnp.int32)
+        size = jnp.asarray([b - a for a, b in spec.clip_ranges], jnp.int32)
+        ds = jax.random.choice(k_ds, len(spec.probs), (C,), p=jnp.asarray(spec.probs, jnp.float32))
+        clip = lo[ds] + jax.random.randint(k_win, (C,), 0, size[ds])
+    per = F if spec.per_frame else 1
     views = []
     for v, pad in enumerate(spec.pads):
         if spec.augment and pad > 0:  # the loader's range, {1, ..., 2 pad}
-            views.append(jax.random.randint(k_views[v], (B, per, 2), 1, 2 * pad + 1, jnp.int32))
+            views.append(jax.random.randint(k_views[v], (C, per, 2), 1, 2 * pad + 1, jnp.int32))
         else:
-            views.append(jnp.full((B, per, 2), pad, jnp.int32))
-    offsets = jnp.broadcast_to(jnp.stack(views, axis=2), (B, L, 2, 2))
-    return win, offsets, jax.random.uniform(k_lang, (B,))
+            views.append(jnp.full((C, per, 2), pad, jnp.int32))
+    offsets = jnp.broadcast_to(jnp.stack(views, axis=2), (C, F, 2, 2))
+    return clip, offsets, jax.random.uniform(k_lang, (B,))
 
 
 def shift_crop(frames, offsets, pads: tuple[int, int]):
-    """(B, L, 2, S, S, 3) frames, each view edge-padded by its pad and cropped to S x S at `offsets` (B, L, 2,
+    """(B, F, 2, S, S, 3) frames, each view edge-padded by its pad and cropped to S x S at `offsets` (B, F, 2,
     2): top-left corner in the padded frame (`augment.shift_crops` on `augment.pad_edge` frames)."""
     S = frames.shape[-2]
     out = []
@@ -506,10 +557,12 @@ def shift_crop(frames, offsets, pads: tuple[int, int]):
     return jnp.stack(out, axis=2)
 
 
-def gather(arrays: dict, win, offsets, lang_u, spec: BatchSpec) -> dict:
-    """The per-host batch (B, ...) of windows `win` with the loader's window, padding and language rules;
-    `instruction_id` indexes the set's instructions, `episode_step` is the window's start."""
-    L, kp, A = spec.length, spec.supervised, spec.chunk
+def gather(arrays: dict, clip, offsets, lang_u, spec: BatchSpec) -> dict:
+    """The per-host batch (B, ...) of the windows of clips `clip` with the loader's window, padding and
+    language rules; `instruction_id` indexes the set's instructions, `episode_step` is the window's start.
+    Frames: "frames" (B, L, ...) at G = 1, else "clip_frames" (B / G, G + L - 1, ...), shifted at `offsets`."""
+    L, kp, A, G = spec.length, spec.supervised, spec.chunk, spec.windows_per_clip
+    win = (arrays["clips"][clip][:, None] + jnp.arange(G)).reshape(-1)
     ep, start = arrays["windows"][win, 0], arrays["windows"][win, 1]
     first, T = arrays["ep_first"][ep], arrays["ep_len"][ep]
     raw = start[:, None] + jnp.arange(L)
@@ -518,22 +571,24 @@ def gather(arrays: dict, win, offsets, lang_u, spec: BatchSpec) -> dict:
     action_mask = raw_a < T[:, None, None]
     acts = arrays["actions"][first[:, None, None] + jnp.minimum(raw_a, T[:, None, None] - 1)]
     acts = jnp.concatenate([jnp.where(action_mask[..., None], acts[..., :6], 0.0), acts[..., 6:]], axis=-1)
-    frames = arrays["frames"][fid]
+    # a clip's G + L - 1 frames from its first window's start, padded as a window's
+    c_first, c_T, c_start = first[::G, None], T[::G, None], start[::G, None]
+    frames = arrays["frames"][c_first + jnp.minimum(c_start + jnp.arange(G + L - 1), c_T - 1)]
     if spec.augment and any(spec.pads):
         frames = shift_crop(frames, offsets, spec.pads)
     n = arrays["num_options"][win]
     pick = jnp.clip(jnp.floor(lang_u * n).astype(jnp.int32), 0, jnp.maximum(n - 1, 0))
     inst = jnp.where(n > 0, jnp.take_along_axis(arrays["options"][win], pick[:, None], axis=1)[:, 0], 0)
-    return {"frames": frames, "frame_mask": raw < T[:, None], "state": arrays["state"][fid], "actions": acts,
-            "action_mask": action_mask, "instruction_id": inst, "episode_step": start}
+    return {FRAMES if G == 1 else CLIP_FRAMES: frames, "frame_mask": raw < T[:, None], "state": arrays["state"][fid],
+            "actions": acts, "action_mask": action_mask, "instruction_id": inst, "episode_step": start}
 
 
 def step_batch(arrays: dict, batch_index, spec: BatchSpec, windows=None) -> dict:
     """The train step's (accum, micro, ...) batch of `batch_index` ([index, epoch, offset] int32): the keys of
-    `GlobalBatches`, instruction tokens from `arrays["tokens"]`. `windows` = (rows, offsets, lang_u) replaces
-    the draw."""
-    win, offsets, lang_u = draw(spec, batch_index) if windows is None else windows
-    b = gather(arrays, win, offsets, lang_u, spec)
+    `GlobalBatches`, instruction tokens from `arrays["tokens"]`. `windows` = (clip rows, offsets, lang_u)
+    replaces the draw."""
+    clip, offsets, lang_u = draw(spec, batch_index) if windows is None else windows
+    b = gather(arrays, clip, offsets, lang_u, spec)
     b["text_tokens"] = arrays["tokens"][b.pop("instruction_id")]
     del b["episode_step"]
     return {k: v.reshape(spec.accum, v.shape[0] // spec.accum, *v.shape[1:]) for k, v in b.items()}
@@ -543,9 +598,10 @@ def _batch_spec(source, accum: int) -> BatchSpec:
     a = source.loader.augment
     words = tuple(int(w) for w in np.random.default_rng([source.seed, source.process_index, 7]).integers(
         0, 2**32, 2, dtype=np.uint64))
-    return BatchSpec(source.batch_size, accum, source.window.length, source.window.supervised,
-                     source.window.chunk, source.size, tuple(a.pads), a.shift_mode == "per_frame",
-                     source.augment, source.seed, source.process_index, tuple(source.window_ranges),
+    return BatchSpec(source.batch_size, accum, source.windows_per_clip, source.window.length,
+                     source.window.supervised, source.window.chunk, source.size, tuple(a.pads),
+                     a.shift_mode == "per_frame", source.augment, source.seed, source.process_index,
+                     tuple(source.clip_ranges),
                      tuple(float(p) for p in source.probs), words)
 
 
@@ -565,7 +621,7 @@ class ResidentBatches:
         self.source, self.cfg, self.mesh = source, cfg, mesh
         self.spec = source.spec(cfg)
         tokens = np.asarray(tokenize(np.asarray(source.instructions)), np.int32)
-        host = {**{k: source.arrays[k] for k in DEVICE_KEYS}, "tokens": tokens}
+        host = {**source.device_arrays(), "tokens": tokens}
         self.arrays = jax.device_put(host, parallel.replicated(mesh))
         self._shardings = batch_shardings(mesh)
         self._make = jax.jit(lambda arrays, i: step_batch(arrays, i, self.spec), out_shardings=self._shardings)
@@ -577,13 +633,16 @@ class ResidentBatches:
         return self._make(self.arrays, self.source.advance())
 
     def windows_batch(self, rows, offsets=None, lang_u=None) -> dict:
-        """The step batch of the given window rows (B of them), (B, L, 2, 2) shift offsets (default: the
-        centre, no shift) and (B,) instruction draws in [0, 1) (default 0): tests and inspection."""
+        """The step batch of the given rows of `clips` (B / G of them; at G = 1 the window rows), (B / G, G + L - 1,
+        2, 2) shift offsets (default: the centre, no shift) and (B,) instruction draws in [0, 1) (default 0):
+        tests and inspection."""
         s = self.spec
         rows = np.asarray(rows, np.int32)
         if offsets is None:
-            offsets = np.broadcast_to(np.asarray(s.pads, np.int32)[None, None, :, None], (len(rows), s.length, 2, 2))
-        lang_u = np.zeros(len(rows), np.float32) if lang_u is None else np.asarray(lang_u, np.float32)
+            offsets = np.broadcast_to(np.asarray(s.pads, np.int32)[None, None, :, None],
+                                      (len(rows), s.windows_per_clip + s.length - 1, 2, 2))
+        lang_u = (np.zeros(len(rows) * s.windows_per_clip, np.float32) if lang_u is None
+                  else np.asarray(lang_u, np.float32))
         fn = jax.jit(lambda a, w: step_batch(a, None, s, w), out_shardings=self._shardings)
         return fn(self.arrays, (rows, np.asarray(offsets, np.int32), lang_u))
 

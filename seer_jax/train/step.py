@@ -22,8 +22,9 @@ from jax.sharding import NamedSharding, PartitionSpec as P
 
 from seer_jax import parallel
 from seer_jax.config import Config
-from seer_contract.batch import FEATURES, FORESIGHT, FRAMES
+from seer_contract.batch import CLIP_FRAMES, FEATURES, FORESIGHT, FRAMES, windows_per_clip
 from seer_jax.losses import foresight_frames, model_inputs, seer_loss
+from seer_jax.model.seer import clip_normalize
 from seer_jax.model.attention_mask import mask_for
 from seer_jax.model.seer import Seer
 from seer_jax.train import diagnostics
@@ -37,19 +38,25 @@ def global_norm(tree) -> jax.Array:
 MODEL_KEYS = ("frame_mask", "state", "actions", "action_mask", "text_tokens")
 # Frozen-feature mode: precomputed MAE features (B, K, 2, 1 + P, width) replace the encoder's forward pass,
 # and the foresight targets come from `foresight_frames` (the feature batches) or, when the batch also holds
-# pixels, from "frames" (`seer_contract.batch`).
-IMAGE_KEYS = (FRAMES, FEATURES, FORESIGHT)
+# pixels, from "frames" (`seer_contract.batch`). A clip batch's "clip_frames" are encoded once per clip frame
+# and each window's features and targets taken from its clip.
+IMAGE_KEYS = (FRAMES, CLIP_FRAMES, FEATURES, FORESIGHT)
 
 
 def model_keys(batch) -> tuple[str, ...]:
-    """The batch keys a step reads: pixels ("frames"), or features with their foresight targets."""
-    if FRAMES not in batch and not (FEATURES in batch and FORESIGHT in batch):
-        raise ValueError(f"a batch needs {FRAMES!r}, or {FEATURES!r} and {FORESIGHT!r}; it has {sorted(batch)}")
+    """The batch keys a step reads: pixels ("frames" or "clip_frames"), or features with their foresight
+    targets."""
+    if FRAMES not in batch and CLIP_FRAMES not in batch and not (FEATURES in batch and FORESIGHT in batch):
+        raise ValueError(f"a batch needs {FRAMES!r}, {CLIP_FRAMES!r}, or {FEATURES!r} and {FORESIGHT!r}; it has "
+                         f"{sorted(batch)}")
     return MODEL_KEYS + tuple(k for k in IMAGE_KEYS if k in batch)
 
 
 def _forward(model: Seer, params, micro, mask, train: bool, key, foresight: bool):
     feats = micro.get(FEATURES)
+    if CLIP_FRAMES in micro:
+        feats = model.apply({"params": params}, clip_normalize(micro[CLIP_FRAMES]), windows_per_clip(micro),
+                            method=Seer.clip_vision_features)
     if feats is None:
         images, state = model_inputs(micro, model.cfg)
     else:
@@ -165,8 +172,10 @@ def make_predict(cfg: Config, mesh, shardings: TrainState):
         out = _forward(model, state.full_params(), micro, mask, False, None, True)
         panel = {"foresight": out["foresight"][0],
                  "targets": foresight_frames(micro, model.cfg.supervised_steps, cfg.data.future_steps)[0]}
-        if "frames" in micro:
-            panel["inputs"] = micro["frames"][0]
+        if FRAMES in micro:
+            panel["inputs"] = micro[FRAMES][0]
+        elif CLIP_FRAMES in micro:  # the first window of the first clip
+            panel["inputs"] = micro[CLIP_FRAMES][0, :micro["frame_mask"].shape[1]]
         return panel
 
     return jax.jit(predict, in_shardings=(shardings, batch_shardings(mesh)), out_shardings=parallel.replicated(mesh))
