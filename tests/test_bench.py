@@ -79,6 +79,18 @@ def test_train_flops_counted_on_cpu_scale_with_batch_and_drop_without_pixels():
     assert frozen < 0.9 * two
 
 
+def test_train_step_on_clips_encodes_fewer_frames():
+    """`bench train data.windows_per_clip=G` times the clip layout: its step (lowered for CPU, as the FLOP
+    count of bench train) runs the MAE on fewer frames than the same batch of separate windows."""
+    from seer_jax.bench import counted_flops, lower_train_step_for_cpu
+    from seer_jax.config import get_preset, override
+
+    cfg = override(get_preset("tiny"), ["model.vit_depth=4"])  # the MAE a larger share, as in `seer`
+    windows, clips = (counted_flops(lower_train_step_for_cpu(override(cfg, [f"data.windows_per_clip={g}"]), 8, False))
+                      for g in (1, 4))
+    assert clips < 0.9 * windows, (windows, clips)
+
+
 def test_train_breakdown_script_times_every_part(tmp_path):
     """experiments/gpu/train_breakdown.py (run on the GPU machine) on the tiny preset: every part timed,
     FLOPs counted for the model parts."""

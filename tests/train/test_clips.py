@@ -144,3 +144,25 @@ def test_bad_windows_per_clip_is_a_clear_error(rlds_dir):  # noqa: F811
     off = override(cfg, ["data.windows_per_clip=2", "data.resident=off"])
     with pytest.raises(TrainError, match="data.windows_per_clip=2 needs the resident data path"):
         open_source(off, "train", 8, 0, 1, 0)
+
+
+def test_train_on_clips(rlds_dir, tmp_path):  # noqa: F811
+    """`seer-jax train` with clips: the fused resident step on the devices, and the host path's batches
+    (`GlobalBatches`, checked against the clip contract)."""
+    import json
+
+    from seer_jax.train.data import GlobalBatches
+    from seer_jax.train.loop import check_config, train
+
+    from test_loop import FAST
+
+    cfg = override(_config(rlds_dir), FAST + ["data.windows_per_clip=2", "train.batch_size=16"])
+    with pytest.raises(TrainError, match="micro-batch's 4 clips .* divisible by the 8 devices"):
+        check_config(override(cfg, ["train.batch_size=8"]))
+    train(cfg, tmp_path / "run", stop_at=2, progress=False, tensorboard=False, tokenizer=tokenize)
+    losses = [r["total"] for r in map(json.loads, open(tmp_path / "run" / "metrics.jsonl")) if r["split"] == "train"]
+    assert len(losses) == 2 and all(np.isfinite(losses))
+    src = _resident(cfg, 16)
+    assert src.fingerprint()["windows_per_clip"] == 2
+    host = next(GlobalBatches(src, cfg, parallel.make_mesh(), tokenize))
+    assert host[CLIP_FRAMES].shape[:3] == (1, 8, 2 + cfg.data.window - 1) and host["state"].shape[:2] == (1, 16)
