@@ -46,7 +46,8 @@ def open_data(cfg, mode: str, args, batch_size: int):
     t0 = time.perf_counter()
     tfds = mode.startswith("tfds")
     if not tfds and args.decoded:
-        src = ResidentSource.load(args.decoded, loader_spec(cfg), batch_size, cfg.data.seed)
+        src = ResidentSource.load(args.decoded, loader_spec(cfg), batch_size, cfg.data.seed,
+                                  windows_per_clip=cfg.data.windows_per_clip)
     else:
         cfg = override(cfg, [f"data.resident={'off' if tfds else 'on'}"])
         src = open_source(cfg, "train", batch_size, 0, 1, cfg.data.seed)

@@ -71,7 +71,8 @@ def main(argv=None) -> int:
     def make_source(cfg, split, batch_size, process_index, process_count, seed, stats=None):
         if process_count != 1:
             raise SystemExit("resident_train.py runs on one process")
-        return ResidentSource.load(files[split], loader_spec(cfg), batch_size, seed, augment=split == "train")
+        return ResidentSource.load(files[split], loader_spec(cfg), batch_size, seed, augment=split == "train",
+                                   windows_per_clip=cfg.data.windows_per_clip)
 
     t0 = time.perf_counter()
     result = train(cfg, args.out, make_source=make_source, train_split="train", val_split="val", progress=False)

@@ -166,3 +166,14 @@ def test_train_on_clips(rlds_dir, tmp_path):  # noqa: F811
     assert src.fingerprint()["windows_per_clip"] == 2
     host = next(GlobalBatches(src, cfg, parallel.make_mesh(), tokenize))
     assert host[CLIP_FRAMES].shape[:3] == (1, 8, 2 + cfg.data.window - 1) and host["state"].shape[:2] == (1, 16)
+
+
+def test_saved_set_loads_with_its_clips(rlds_dir, tmp_path):  # noqa: F811
+    cfg = override(_config(rlds_dir), [f"data.windows_per_clip={G}"])
+    src = _resident(cfg, 8)
+    from seer_jax.data_specs import loader_spec
+
+    back = res.ResidentSource.load(src.save(str(tmp_path / "set.npz")), loader_spec(cfg), 8, cfg.data.seed,
+                                   windows_per_clip=G)
+    np.testing.assert_array_equal(back.clips, src.clips)
+    assert back.clip_ranges == src.clip_ranges and back.fingerprint() == src.fingerprint()
