@@ -17,27 +17,27 @@ and placed on the devices (replicated), or, when it does not fit them, kept in h
 `clips` int32 (C,): the first window row of every clip of G = `data.windows_per_clip` windows (`clip_rows`;
 with G = 1 every window is its own clip).
 `ResidentBatches` makes the train step's batch (`GlobalBatches`' keys, dtypes and shapes) in one jitted
-function of (arrays, batch index): it samples the windows, gathers frames, state and action chunks with
-the loader's padding rule (frames past the end repeat the last one, masked; chunks past the end hold zero
-arm values and the last gripper target, masked), applies the random shift (edge padding, an S x S crop at
+function of (arrays, batch index): it samples the windows, gathers frames, state and action chunks with the
+loader's padding rule (frames past the end repeat the last one, masked; chunks past the end hold zero arm
+values and the last gripper target, masked), applies the random shift (edge padding, an S x S crop at
 offsets drawn from {1, ..., 2 pad}, per frame or per window: the same maths and range as
 `data_pipelines.augment`, whose range never shifts by -pad; a change of it belongs there and here at once)
 and picks each window's instruction with the loader's rule. With G > 1 a batch of B windows is B / G clips:
 the G + L - 1 frames of each clip are gathered and shifted once (`clip_frames`, offsets per clip frame, so a
-frame shared by windows has the same pixels in each), the per-window keys as for separate windows. `fuse` puts that function and the train step
-into one jitted call. The source itself iterates per-host batches in the loader's schema (numpy,
-instruction strings, `episode_step`), gathered by the same function on the CPU: what `GlobalBatches` takes,
-for validation and for a set in host memory. `save` / `load` keep a decoded set as one .npz, for machines
-without TensorFlow.
+frame shared by windows has the same pixels in each), the per-window keys as for separate windows. `fuse`
+puts that function and the train step into one jitted call. The source itself iterates per-host batches in
+the loader's schema (numpy, instruction strings, `episode_step`), gathered by the same function on the CPU:
+what `GlobalBatches` takes, for validation and for a set in host memory. `save` / `load` keep a decoded set
+as one .npz, for machines without TensorFlow.
 
 Sampling. One data set: shuffled epochs, as the loader: each epoch visits every clip (every window, at
-G = 1) of this host once, in an order that is a pseudo-random permutation of the clips (a swap-or-not shuffle keyed by seed, host
-and epoch, computed per element inside jit). The loader's order is only approximately random (a shuffle
-buffer of decoded episodes); this one is uniform over the whole set. Several data sets: each sample picks
-its data set with the loader's mixture probabilities, then a clip of it uniformly (with replacement;
-the loader keeps epochs per data set). Augmentation and instruction choice are drawn from
-fold_in(key(seed), host, batch index). The sampler's state is the batch index, so resuming at a batch
-index gives the same batches; the loader's iterator state cannot be resumed here, nor this one there.
+G = 1) of this host once, in an order that is a pseudo-random permutation of the clips (a swap-or-not shuffle
+keyed by seed, host and epoch, computed per element inside jit). The loader's order is only approximately
+random (a shuffle buffer of decoded episodes); this one is uniform over the whole set. Several data sets:
+each sample picks its data set with the loader's mixture probabilities, then a clip of it uniformly (with
+replacement; the loader keeps epochs per data set). Augmentation and instruction choice are drawn from
+fold_in(key(seed), host, batch index). The sampler's state is the batch index, so resuming at a batch index
+gives the same batches; the loader's iterator state cannot be resumed here, nor this one there.
 
 Selection (`DataConfig.resident`): "off" uses the TFDS loader; "on" requires the resident set (a clear
 error when the config or the memory does not allow it); "auto" uses it when the config allows it and the

@@ -24,9 +24,8 @@ from seer_jax import parallel
 from seer_jax.config import Config
 from seer_contract.batch import CLIP_FRAMES, FEATURES, FORESIGHT, FRAMES, windows_per_clip
 from seer_jax.losses import foresight_frames, model_inputs, seer_loss
-from seer_jax.model.seer import clip_normalize
 from seer_jax.model.attention_mask import mask_for
-from seer_jax.model.seer import Seer
+from seer_jax.model.seer import Seer, clip_normalize
 from seer_jax.train import diagnostics
 from seer_jax.train.optimizer import lr_schedule
 from seer_jax.train.state import TrainState, training_model_config
