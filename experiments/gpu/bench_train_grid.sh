@@ -23,6 +23,12 @@ case $set_name in
     run large_b64_cudnn_remat seer_large --batch-size 64 --attention cudnn model.attn_dropout=0 model.remat=true
     run seer_b64_frozen_cudnn seer --batch-size 64 --attention cudnn --frozen-features model.attn_dropout=0
     run seer_b64_ref seer --batch-size 64 ;;  # the reference's settings, on the same card
+  clips)  # issue 25 item 1: each frame encoded once per clip of G windows, against the window batch, on one card
+    run seer_b64_cudnn seer --batch-size 64 --attention cudnn model.attn_dropout=0
+    run seer_b64_cudnn_g8 seer --batch-size 64 --attention cudnn model.attn_dropout=0 data.windows_per_clip=8
+    run seer_b64_cudnn_g4 seer --batch-size 64 --attention cudnn model.attn_dropout=0 data.windows_per_clip=4
+    run small_b1024 small --batch-size 1024
+    run small_b1024_g8 small --batch-size 1024 data.windows_per_clip=8 ;;
   large)
     run large_b16_cudnn seer_large --batch-size 16 --attention cudnn model.attn_dropout=0
     run large_b64_cudnn seer_large --batch-size 64 --attention cudnn model.attn_dropout=0 ;;
