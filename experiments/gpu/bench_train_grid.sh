@@ -5,7 +5,7 @@ export PYTHONPATH=$PWD${PYTHONPATH:+:$PYTHONPATH} XLA_PYTHON_CLIENT_MEM_FRACTION
 set_name=${1:-seer}
 run() { # name preset batch [args...]
   local name=$1; shift
-  timeout 300 python -m seer_jax.cli bench train --preset "$@" --out "$OUT/$name.json" 2>"$OUT/$name.err" \
+  timeout 450 python -m seer_jax.cli bench train --preset "$@" --out "$OUT/$name.json" 2>"$OUT/$name.err" \
     || { echo "$name failed"; tail -5 "$OUT/$name.err"
          python -c "import json,sys; json.dump({'name': sys.argv[1], 'failed': True, 'error': open(sys.argv[2]).read()[-2000:]}, open(sys.argv[3], 'w'))" "$name" "$OUT/$name.err" "$OUT/$name.json"; }
 }
