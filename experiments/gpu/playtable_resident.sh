@@ -1,0 +1,98 @@
+#!/usr/bin/env bash
+# Playtable training runs on the GPU machine from decoded sets made here (no TensorFlow or MuJoCo there), in as
+# few device calls as the 64 MiB a call carries allow. Run from the project root.
+#
+# Here (TensorFlow, after `seer-jax data build-sim`):
+#   bash experiments/gpu/playtable_resident.sh prepare BUILDER_DIR [BUILDER_DIR ...]
+#     decodes 'train[:95%]' and 'train[95%:]' of the builders together (`resident_throughput.py
+#     --save-decoded`, preset small at 64 px), adds CLIP's BPE file, and splits the lot into parts under the
+#     ignored folders .set1/ .set2/ ..., each small enough to travel with the checkout in one call.
+# There, one call per part, back to back (files outside the checkout survive only while the machine is warm):
+#   bash experiments/gpu/playtable_resident.sh stash I
+# then
+#   SEER_JAX_COMMIT=<sha> bash experiments/gpu/playtable_resident.sh launch NAME "SEEDS" [section.field=value ...]
+#     joins the parts and starts one `resident_train.py` run per seed, all at once in the background
+#     (setsid), each packing its checkpoint for the trip back (XLA_PYTHON_CLIENT_MEM_FRACTION=0.9/seeds each)
+#   bash experiments/gpu/playtable_resident.sh poll SECONDS     (waits on the runs; keep one in flight)
+#   bash experiments/gpu/playtable_resident.sh fetch NAME       (pieces, metrics and logs into $OUT)
+# Here again, with the fetched files:
+#   bash experiments/gpu/playtable_resident.sh evaluate FILES_DIR NAME RUNS_DIR [CHAINS]
+#     rebuilds each seed's checkpoint under RUNS_DIR/NAME_sSEED and runs `eval sim` on D and A (8 tasks, 180 steps
+#     a subtask, CHAINS chains each, default 32), writing RUNS_DIR/NAME_sSEED.eval.json.
+set -eu
+stage=/tmp/rstage set=/tmp/rset runs=/tmp/rruns
+tasks=open_drawer,close_drawer,move_slider_left,move_slider_right,turn_on_lightbulb,turn_off_lightbulb,turn_on_led,turn_off_led
+case ${1:-} in
+  prepare)
+    shift
+    [ $# -ge 1 ] || { echo "prepare needs at least one builder directory" >&2; exit 2; }
+    top=$(git rev-parse --show-toplevel); cd "$top"
+    tmp=$(mktemp -d)
+    datasets=$(IFS=,; echo "$*")
+    for pair in 'train[:95%] train' 'train[95%:] val'; do
+      set -- $pair
+      python experiments/gpu/resident_throughput.py --data "${datasets%%,*}" --split "$1" --modes none \
+        --save-decoded "$tmp/$2.npz" "data.datasets=$datasets"
+    done
+    cp "$(python -c "from seer_jax.model.tokenizer import find_vocab; print(find_vocab())")" "$tmp/"
+    tar cf "$tmp/set.tar" -C "$tmp" train.npz val.npz bpe_simple_vocab_16e6.txt.gz
+    rm -rf .set[0-9]*
+    # A call carries 64 MiB in all: the checkout's tracked files and one part, with 1 MiB to spare.
+    size=$(stat -c %s "$tmp/set.tar")
+    tree=$(git ls-files -z | xargs -0 du -cb | tail -1 | cut -f1)
+    part=$(( 64 * 1048576 - tree - 1048576 ))
+    (cd "$tmp" && split -n $(( (size + part - 1) / part )) set.tar part_)
+    touch .git/info/exclude
+    i=0
+    for p in "$tmp"/part_*; do
+      i=$((i + 1)); mkdir -p ".set$i"; mv "$p" ".set$i/"
+      grep -qx "/.set$i/" .git/info/exclude || echo "/.set$i/" >> .git/info/exclude
+    done
+    rm -rf "$tmp"
+    echo "$i parts of $size bytes in all: $(ls -d .set[0-9]* | tr '\n' ' ')" ;;
+  stash)
+    mkdir -p "$stage" && cp ".set$2"/part_* "$stage/" && ls -l "$stage" ;;
+  launch)
+    name=$2 seeds=$3; shift 3
+    mkdir -p "$set" "$runs"
+    [ -f "$set/train.npz" ] || { cat "$stage"/part_* | tar xf - -C "$set"; }
+    n=$(echo $seeds | wc -w)
+    for s in $seeds; do
+      d="$runs/${name}_s$s"
+      SEER_JAX_CLIP_VOCAB=$set/bpe_simple_vocab_16e6.txt.gz XLA_PYTHON_CLIENT_MEM_FRACTION=$(python3 -c "print(0.9 / $n)") \
+        PYTHONPATH=$PWD setsid nohup python3 experiments/gpu/resident_train.py --train "$set/train.npz" \
+        --val "$set/val.npz" --out "$d" --pack "$runs/${name}_s${s}_ckpt" "train.seed=$s" "$@" > "$d.log" 2>&1 &
+      echo $! > "$d.pid"
+      echo "started $d (pid $(cat "$d.pid"))"
+    done ;;
+  poll)
+    end=$(( $(date +%s) + $2 ))
+    while [ "$(date +%s)" -lt "$end" ]; do
+      alive=0
+      for p in "$runs"/*.pid; do kill -0 "$(cat "$p")" 2>/dev/null && alive=$((alive + 1)); done
+      [ "$alive" -eq 0 ] && break
+      sleep 5
+    done
+    for d in "$runs"/*.log; do echo "== $d: $(tail -c 300 "$d" | tr '\r' '\n' | tail -1)"; done
+    echo "runs still going: $alive" ;;
+  fetch)
+    name=$2
+    cp "$runs/${name}"_s*_ckpt.tar.* "$OUT/"
+    tar czf "$OUT/logs_$name.tgz" -C "$runs" $(cd "$runs" && ls -d ${name}_s*.log ${name}_s*/metrics.jsonl \
+      ${name}_s*/resident_train.json 2>/dev/null)
+    ls -l "$OUT" ;;
+  evaluate)
+    files=$2 name=$3 dir=$4 chains=${5:-32}
+    mkdir -p "$dir"
+    tar xzf "$files/logs_$name.tgz" -C "$dir"
+    for first in "$files/${name}"_s*_ckpt.tar.00; do
+      run=$(basename "${first%_ckpt.tar.00}")
+      mkdir -p "$dir/$run"
+      cat "$files/${run}"_ckpt.tar.* | tar xf - -C "$dir/$run"
+      step=$(ls "$dir/$run/checkpoints" | sort -n | tail -1)
+      seer-jax eval sim --checkpoint "$dir/$run/checkpoints/$step" --variants D,A --chains "$chains" \
+        --num-envs "$chains" --max-steps 180 --tasks "$tasks" --json "$dir/$run.eval.json" --out "$dir/$run/eval"
+    done ;;
+  *) echo "usage: $0 prepare BUILDER_DIR... | stash I | launch NAME SEEDS [overrides] | poll SECONDS | fetch NAME" \
+          "| evaluate FILES_DIR NAME RUNS_DIR [CHAINS]" >&2; exit 2 ;;
+esac
