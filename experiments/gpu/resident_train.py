@@ -75,7 +75,8 @@ def main(argv=None) -> int:
                                    windows_per_clip=cfg.data.windows_per_clip)
 
     t0 = time.perf_counter()
-    result = train(cfg, args.out, make_source=make_source, train_split="train", val_split="val", progress=False)
+    result = train(cfg, args.out, make_source=make_source, train_split="train", val_split="val", progress=False,
+                   tensorboard=False)
     wall = time.perf_counter() - t0
     report = {"kind": "resident_train", **environment(), "wall_s": wall, "result": result,
               "config": {"train": args.train, "val": args.val, "preset": args.preset, "image_size": args.image_size,
