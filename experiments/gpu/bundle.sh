@@ -26,20 +26,9 @@ case ${1:-} in
     tar cf - -C "$tmp/tf" . | xz -9 -T0 > "$tmp/bundle/tf.tar.xz"
     tar cf - -C "$tmp/warp" . | xz -9 -T0 > "$tmp/bundle/warp.tar.xz"
     cp -r .whl "$tmp/bundle/whl"
-    rm -rf .carry[0-9]*
-    # A call carries 64 MiB in all: the checkout's tracked files, `.gl` and one part, with 1 MiB to spare.
     tar cf "$tmp/bundle.tar" -C "$tmp/bundle" .
-    size=$(stat -c %s "$tmp/bundle.tar")
-    tree=$(git ls-files -z | xargs -0 du -cb | tail -1 | cut -f1)
-    part=$(( 64 * 1048576 - tree - $(du -sb .gl | cut -f1) - 1048576 ))
-    (cd "$tmp" && split -n $(( (size + part - 1) / part )) bundle.tar part_ && rm bundle.tar)
-    i=0
-    for p in "$tmp"/part_*; do
-      i=$((i + 1)); mkdir -p ".carry$i"; mv "$p" ".carry$i/"
-      grep -qx "/.carry$i/" .git/info/exclude || echo "/.carry$i/" >> .git/info/exclude
-    done
-    rm -rf "$tmp"
-    echo "$i parts: $(ls -d .carry[0-9]* | tr '\n' ' ')" ;;
+    bash experiments/gpu/carry_parts.sh "$tmp/bundle.tar" .carry .gl  # each part travels beside `.gl`
+    rm -rf "$tmp" ;;
   stash)
     mkdir -p "$stage" && cp ".carry$2"/part_* "$stage/" && ls -l "$stage" ;;
   install)

@@ -36,20 +36,8 @@ case ${1:-} in
     done
     cp "$(python -c "from seer_jax.model.tokenizer import find_vocab; print(find_vocab())")" "$tmp/"
     tar cf "$tmp/set.tar" -C "$tmp" train.npz val.npz bpe_simple_vocab_16e6.txt.gz
-    rm -rf .set[0-9]*
-    # A call carries 64 MiB in all: the checkout's tracked files and one part, with 1 MiB to spare.
-    size=$(stat -c %s "$tmp/set.tar")
-    tree=$(git ls-files -z | xargs -0 du -cb | tail -1 | cut -f1)
-    part=$(( 64 * 1048576 - tree - 1048576 ))
-    (cd "$tmp" && split -n $(( (size + part - 1) / part )) set.tar part_)
-    touch .git/info/exclude
-    i=0
-    for p in "$tmp"/part_*; do
-      i=$((i + 1)); mkdir -p ".set$i"; mv "$p" ".set$i/"
-      grep -qx "/.set$i/" .git/info/exclude || echo "/.set$i/" >> .git/info/exclude
-    done
-    rm -rf "$tmp"
-    echo "$i parts of $size bytes in all: $(ls -d .set[0-9]* | tr '\n' ' ')" ;;
+    bash experiments/gpu/carry_parts.sh "$tmp/set.tar" .set
+    rm -rf "$tmp" ;;
   stash)
     mkdir -p "$stage" && cp ".set$2"/part_* "$stage/" && ls -l "$stage" ;;
   launch)
