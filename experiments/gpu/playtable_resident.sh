@@ -47,21 +47,22 @@ case ${1:-} in
     n=$(echo $seeds | wc -w)
     for s in $seeds; do
       d="$runs/${name}_s$s"
-      SEER_JAX_CLIP_VOCAB=$set/bpe_simple_vocab_16e6.txt.gz XLA_PYTHON_CLIENT_MEM_FRACTION=$(python3 -c "print(0.9 / $n)") \
-        PYTHONPATH=$PWD setsid nohup python3 experiments/gpu/resident_train.py --train "$set/train.npz" \
-        --val "$set/val.npz" --out "$d" --pack "$runs/${name}_s${s}_ckpt" "train.seed=$s" "$@" > "$d.log" 2>&1 &
+      SEER_JAX_CLIP_VOCAB=$set/bpe_simple_vocab_16e6.txt.gz PYTHONPATH=$PWD \
+        XLA_PYTHON_CLIENT_MEM_FRACTION=$(python3 -c "print(0.9 / $n)") setsid nohup python3 \
+        experiments/gpu/resident_train.py --train "$set/train.npz" --val "$set/val.npz" --out "$d" \
+        --pack "$runs/${name}_s${s}_ckpt" "train.seed=$s" "$@" > "$d.log" 2>&1 &
       echo $! > "$d.pid"
       echo "started $d (pid $(cat "$d.pid"))"
     done ;;
   poll)
-    end=$(( $(date +%s) + $2 ))
+    end=$(( $(date +%s) + $2 )) alive=0
     while [ "$(date +%s)" -lt "$end" ]; do
       alive=0
-      for p in "$runs"/*.pid; do kill -0 "$(cat "$p")" 2>/dev/null && alive=$((alive + 1)); done
+      for p in "$runs"/*.pid; do [ -e "$p" ] && kill -0 "$(cat "$p")" 2>/dev/null && alive=$((alive + 1)); done
       [ "$alive" -eq 0 ] && break
       sleep 5
     done
-    for d in "$runs"/*.log; do echo "== $d: $(tail -c 300 "$d" | tr '\r' '\n' | tail -1)"; done
+    for d in "$runs"/*.log; do [ -e "$d" ] || continue; echo "== $d: $(tail -c 300 "$d" | tr '\r' '\n' | tail -1)"; done
     echo "runs still going: $alive" ;;
   fetch)
     name=$2

@@ -9,8 +9,9 @@
 The run is `seer_jax.train.loop.train` with one change: its data sources are `ResidentSource.load` of the
 decoded sets (the window, image size, normalisation and language must be those they were decoded for), so
 the checkpoint, its norm stats and dataset specs and metrics.jsonl are what `seer-jax train` writes; there is
-no TensorBoard log (the GPU image has no tensorboardX). --pack writes the newest checkpoint without its optimizer state (all `eval sim`, `export` and
-`serve` read) as .tar pieces of at most 15 MB: `cat ckpt.tar.* | tar x` rebuilds it.
+no TensorBoard log (the GPU image has no tensorboardX). --pack writes the newest checkpoint without its
+optimizer state (all `eval sim`, `export` and `serve` read) as .tar pieces of at most 15 MB:
+`cat ckpt.tar.* | tar x` rebuilds it.
 The device copy of the repository has no .git: pass SEER_JAX_COMMIT=<sha>.
 """
 
