@@ -12,7 +12,9 @@
 # then
 #   SEER_JAX_COMMIT=<sha> bash experiments/gpu/playtable_resident.sh launch NAME "SEEDS" [section.field=value ...]
 #     joins the parts and starts one `resident_train.py` run per seed, all at once in the background
-#     (setsid), each packing its checkpoint for the trip back (XLA_PYTHON_CLIENT_MEM_FRACTION=0.9/seeds each)
+#     (setsid), each packing its checkpoint for the trip back (XLA_PYTHON_CLIENT_MEM_FRACTION=0.9/SLOTS each;
+#     SLOTS: the runs sharing the card, default the seeds; set it when two launches share one card).
+#     WEIGHTS=1,1,0 re-weights the decoded mixture (`resident_train.py --weights`; 0 leaves a data set out).
 #   bash experiments/gpu/playtable_resident.sh poll SECONDS     (waits on the runs; keep one in flight)
 #   bash experiments/gpu/playtable_resident.sh fetch NAME       (pieces, metrics and logs into $OUT)
 # Here again, with the fetched files:
@@ -44,13 +46,13 @@ case ${1:-} in
     name=$2 seeds=$3; shift 3
     mkdir -p "$set" "$runs"
     [ -f "$set/train.npz" ] || { cat "$stage"/part_* | tar xf - -C "$set"; }
-    n=$(echo $seeds | wc -w)
+    n=${SLOTS:-$(echo $seeds | wc -w)}
     for s in $seeds; do
       d="$runs/${name}_s$s"
       SEER_JAX_CLIP_VOCAB=$set/bpe_simple_vocab_16e6.txt.gz PYTHONPATH=$PWD \
         XLA_PYTHON_CLIENT_MEM_FRACTION=$(python3 -c "print(0.9 / $n)") setsid nohup python3 \
         experiments/gpu/resident_train.py --train "$set/train.npz" --val "$set/val.npz" --out "$d" \
-        --pack "$runs/${name}_s${s}_ckpt" "train.seed=$s" "$@" > "$d.log" 2>&1 &
+        --pack "$runs/${name}_s${s}_ckpt" ${WEIGHTS:+--weights "$WEIGHTS"} "train.seed=$s" "$@" > "$d.log" 2>&1 &
       echo $! > "$d.pid"
       echo "started $d (pid $(cat "$d.pid"))"
     done ;;

@@ -4,7 +4,7 @@
     python experiments/gpu/resident_throughput.py --data DIR [section.field=value ...] --save-decoded train.npz --modes none
     # there: train, then pack the checkpoint for the trip back
     python experiments/gpu/resident_train.py --train train.npz [--val val.npz] --out RUN [--preset small]
-        [--image-size 64] [--pack $OUT/ckpt] section.field=value ...
+        [--image-size 64] [--pack $OUT/ckpt] [--weights 1,1,0] section.field=value ...
 
 The run is `seer_jax.train.loop.train` with one change: its data sources are `ResidentSource.load` of the
 decoded sets (the window, image size, normalisation and language must be those they were decoded for), so
@@ -52,6 +52,8 @@ def main(argv=None) -> int:
     p.add_argument("--preset", default="small")
     p.add_argument("--image-size", type=int, default=64)
     p.add_argument("--pack", help="also write the newest checkpoint as PACK.tar.NN pieces")
+    p.add_argument("--weights", help="comma-separated mixture weights, one per data set of --train "
+                                     "(`ResidentSource.reweigh`; 0 leaves one out); default: as decoded")
     p.add_argument("overrides", nargs="*", help="config overrides section.field=value")
     args = p.parse_args(argv)
 
@@ -68,12 +70,13 @@ def main(argv=None) -> int:
     if not args.val:
         cfg = override(cfg, ["train.eval_every=0"])
     files = {"train": args.train, "val": args.val}
+    weights = [float(w) for w in args.weights.split(",")] if args.weights else None
 
     def make_source(cfg, split, batch_size, process_index, process_count, seed, stats=None):
         if process_count != 1:
             raise SystemExit("resident_train.py runs on one process")
         return ResidentSource.load(files[split], loader_spec(cfg), batch_size, seed, augment=split == "train",
-                                   windows_per_clip=cfg.data.windows_per_clip)
+                                   windows_per_clip=cfg.data.windows_per_clip, weights=weights)
 
     t0 = time.perf_counter()
     result = train(cfg, args.out, make_source=make_source, train_split="train", val_split="val", progress=False,
@@ -81,7 +84,7 @@ def main(argv=None) -> int:
     wall = time.perf_counter() - t0
     report = {"kind": "resident_train", **environment(), "wall_s": wall, "result": result,
               "config": {"train": args.train, "val": args.val, "preset": args.preset, "image_size": args.image_size,
-                         "overrides": list(args.overrides), "full": to_dict(cfg)}}
+                         "weights": weights, "overrides": list(args.overrides), "full": to_dict(cfg)}}
     if args.pack:
         report["pieces"] = pack(Path(args.out), args.pack)
     out = Path(args.out) / "resident_train.json"

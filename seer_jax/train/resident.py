@@ -48,6 +48,7 @@ colour jitter (not applied inside jit).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 from dataclasses import dataclass
@@ -333,9 +334,11 @@ class ResidentSource:
 
     @classmethod
     def load(cls, path: str, loader, batch_size: int, seed: int, augment: bool = True,
-             budget: Budget | None = None, windows_per_clip: int = 1) -> "ResidentSource":
+             budget: Budget | None = None, windows_per_clip: int = 1,
+             weights: list[float] | None = None) -> "ResidentSource":
         """A set written by `save`, for the loader spec `loader` (its window, image size, normalisation and
-        language must be the saved ones)."""
+        language must be the saved ones). `weights`, one per saved data set, re-weight its mixture as
+        `data.weights` would have (`reweigh`); 0 leaves a data set out of the batches."""
         from seer_contract.norm_stats import DatasetNorm
 
         with np.load(path) as z:
@@ -351,8 +354,10 @@ class ResidentSource:
                 f"{k} {a!r} there, {b!r} here" for k, (a, b) in diff.items()))
         for k in cls.SAVED:
             setattr(self, k, meta[k])
-        self.probs = np.asarray(meta["probs"])
         self.datasets = tuple(DatasetNorm.from_json(e) for e in meta["datasets"])
+        self.probs = np.asarray(meta["probs"])
+        if weights is not None:
+            self.reweigh(weights)
         self.window_ranges = [tuple(r) for r in self.window_ranges]
         self.loader, self.window, self.batch_size, self.seed, self.augment = loader, window, batch_size, seed, augment
         self.episode_positions, self.episode_dataset = files.pop("episode_positions"), files.pop("episode_dataset")
@@ -364,6 +369,23 @@ class ResidentSource:
         self.batch_index, self._host_arrays, self._host_fn = 0, None, None
         self._make_clips(windows_per_clip)
         return self
+
+    def reweigh(self, weights: list[float]) -> None:
+        """New mixture weights, one per data set: each probability becomes p_i w_i / w'_i, normalised, where w'
+        are the weights the probabilities were made with (`mixture_probabilities`: p_i is proportional to
+        w'_i N_i, so the result is what these weights give from the start); the norm-stats entries follow."""
+        from data_pipelines.mixtures import mixture_probabilities
+
+        old = [e.weight for e in self.datasets]
+        if len(weights) != len(old):
+            raise ValueError(f"{len(weights)} weights for the {len(old)} data sets of this set: "
+                             + ", ".join(self.dataset_keys))
+        sizes = [p / w if w else 0.0 for p, w in zip(self.probs, old)]
+        if any(w and not s for w, s in zip(weights, sizes)):
+            raise ValueError(f"weights {list(weights)}: a data set saved with weight 0 has no known size")
+        self.probs = np.asarray(mixture_probabilities([float(w) for w in weights], sizes))
+        self.datasets = tuple(dataclasses.replace(e, weight=float(w), probability=float(p))
+                              for e, w, p in zip(self.datasets, weights, self.probs))
 
     def window_id(self, dataset: int, position: int, start: int) -> int:
         """The row of `windows` of episode `position` (its split position) of data set `dataset` at `start`."""

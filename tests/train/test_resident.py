@@ -243,3 +243,25 @@ def test_mixture_draws_by_the_loaders_probabilities(rlds_dir):
     rows = np.concatenate([np.asarray(res.draw(spec, src.advance())[0]) for _ in range(100)])
     assert abs((rows >= EPISODES * STEPS).mean() - 0.75) < 0.06 and rows.min() >= 0
     assert rows.max() < 2 * EPISODES * STEPS
+
+
+def test_saved_mixture_reweighed_at_load(rlds_dir, tmp_path):
+    cfg = _config(rlds_dir)
+    cfg = replace(cfg, data=replace(cfg.data, datasets=(rlds_dir, rlds_dir), weights=(1.0, 3.0)))
+    path = _resident(cfg, 8).save(str(tmp_path / "set.npz"))
+    spec = loader_spec(cfg)
+
+    def load(weights):
+        return res.ResidentSource.load(path, spec, 8, cfg.data.seed, weights=weights)
+
+    assert load(None).probs.tolist() == [0.25, 0.75]
+    np.testing.assert_allclose(load([1.0, 1.0]).probs, [0.5, 0.5])  # what weights (1, 1) give from the start
+    only = load([2.0, 0.0])
+    np.testing.assert_allclose(only.probs, [1.0, 0.0])
+    assert [(e.weight, e.probability) for e in only.datasets] == [(2.0, 1.0), (0.0, 0.0)]
+    rows = np.concatenate([np.asarray(res.draw(only.spec(cfg), only.advance())[0]) for _ in range(20)])
+    assert rows.max() < EPISODES * STEPS  # the second data set is never drawn
+    with pytest.raises(ValueError, match="3 weights for the 2 data sets"):
+        load([1.0, 1.0, 1.0])
+    with pytest.raises(ValueError, match="at least one > 0"):
+        load([0.0, 0.0])
