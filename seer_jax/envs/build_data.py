@@ -13,6 +13,7 @@ Failed demonstrations are not written; their count is reported. The step schema 
 
 from __future__ import annotations
 
+import gc
 import io
 import json
 import os
@@ -28,8 +29,8 @@ from seer_jax.envs import symbolic
 from seer_jax.envs.chained import MAX_STEPS, initial_states, label_windows, run_chains
 from seer_jax.envs.env import SCENE_OBS_DIM, get_env
 from seer_jax.envs.experts import ExpertConfig, get_expert
-from seer_jax.envs.render import make_renderer, select_backend
-from seer_jax.envs.rollout import Recording, observe_symbolic, random_valid_task, run_subtasks
+from seer_jax.envs.render import close_workers, make_renderer, select_backend
+from seer_jax.envs.rollout import Recording, clear_caches, observe_symbolic, random_valid_task, run_subtasks
 from seer_jax.envs.scene import expand_variants
 from seer_jax.envs.tasks import TASKS, instruction, task_id
 
@@ -95,6 +96,16 @@ def _episode(arr: dict, frames: list, language: str, terminal: bool, meta: dict)
         "is_first": t == 0, "is_last": t == n - 1, "is_terminal": terminal and t == n - 1,
     } for t in range(n)]
     return {"steps": steps, "episode_metadata": meta}
+
+
+def _release() -> None:
+    """Free the compiled code and render workers of the variant just built. Each variant compiles its own
+    environment, expert and renderer, whose code holds thousands of memory mappings; the kernel caps a
+    process's mappings (vm.max_map_count), so a build over dozens of layouts holds one variant's at a time."""
+    clear_caches()
+    close_workers()
+    gc.collect()
+    jax.clear_caches()
 
 
 class _Builder:
@@ -277,22 +288,32 @@ def build_dataset(out_dir: str | os.PathLike, variants=("A", "B", "C"), episodes
     feats = features(image_size)
     # No more worlds than a variant's largest batch needs: the rest would be stepped and rendered for nothing.
     worlds = min(num_envs, max(len(tasks) * demos, -(-play_episodes // len(variants)), chains))
-    builders = {v: _Builder(v, image_size, worlds, render_backend, expert) for v in variants}
+
+    def per_variant(episodes, skip=()):
+        """The episodes `episodes(j, variant, builder)` of each variant in turn but those at indices `skip`,
+        the builder made when its variant's turn comes and released (`_release`) before the next one is made."""
+        for j, v in enumerate(variants):
+            if j in skip:
+                continue
+            b = _Builder(v, image_size, worlds, render_backend, expert)
+            yield from episodes(j, v, b)
+            del b
+            _release()
+
     stats: Counter = Counter()
     result: dict = {"variants": variants, "image_size": image_size, "seed": seed, "worlds": worlds, "mode": mode,
                     "tasks": "all" if len(tasks) == len(TASKS) else tasks,
-                    "expert": {"speed": expert.speed, "noise": expert.noise}}
-    result["renderer"] = builders[variants[0]].renderer.name
+                    "expert": {"speed": expert.speed, "noise": expert.noise},
+                    "renderer": select_backend(render_backend)}
     if demos:
-        per_variant = [t for t in tasks for _ in range(demos)]
-        bar = tqdm(total=len(per_variant) * len(variants), desc="demos", unit="ep", disable=not progress)
+        per_task = [t for t in tasks for _ in range(demos)]
+        bar = tqdm(total=len(per_task) * len(variants), desc="demos", unit="ep", disable=not progress)
 
-        def demo_eps():
-            for j, v in enumerate(variants):
-                order = list(np.random.default_rng(seed + j).permutation(per_variant))
-                yield from builders[v].demos(order, seed + 101 * j, j * len(per_variant), stats, bar)
+        def demo_eps(j, v, b):
+            order = list(np.random.default_rng(seed + j).permutation(per_task))
+            return b.demos(order, seed + 101 * j, j * len(per_task), stats, bar)
 
-        result["demos_dir"] = write_rlds(out, "playtable_demos", feats, demo_eps(), overwrite=overwrite,
+        result["demos_dir"] = write_rlds(out, "playtable_demos", feats, per_variant(demo_eps), overwrite=overwrite,
                                          description="MJX playtable expert demonstrations (seer-jax)")
         bar.close()
         result["demos"] = dict(stats)
@@ -302,17 +323,18 @@ def build_dataset(out_dir: str | os.PathLike, variants=("A", "B", "C"), episodes
                 "start": "random pose and gripper (reset random_start)", "max_steps_per_subtask": MAX_STEPS}
         bar = tqdm(total=chains * len(variants), desc="chained", unit="chain", disable=not progress)
 
-        def chained_eps():
-            written = 0
-            for j, v in enumerate(variants):
-                for ep in builders[v].chained(chains, chain_length, tasks, seed + 4099 * (j + 1), j * chains,
-                                              written, label_tail, counts, bar):
-                    written += 1
-                    yield ep
+        written = [0]  # episodes so far: the next window's episode id
+
+        def chained_eps(j, v, b):
+            for ep in b.chained(chains, chain_length, tasks, seed + 4099 * (j + 1), j * chains, written[0],
+                                label_tail, counts, bar):
+                written[0] += 1
+                yield ep
 
         desc = ("MJX playtable chained expert play, one episode per hindsight-labelled window (seer-jax): "
                 + json.dumps({**what, "variants": variants, "tasks": result["tasks"]}))
-        result["chained_dir"] = write_rlds(out, "playtable_chained", chained_features(image_size), chained_eps(),
+        result["chained_dir"] = write_rlds(out, "playtable_chained", chained_features(image_size),
+                                           per_variant(chained_eps),
                                            overwrite=overwrite, description=desc)
         bar.close()
         result["chained"] = {**what, **dict(sorted(counts.items()))}
@@ -320,14 +342,11 @@ def build_dataset(out_dir: str | os.PathLike, variants=("A", "B", "C"), episodes
         bar = tqdm(total=play_episodes, desc="play", unit="ep", disable=not progress)
         share = [play_episodes // len(variants) + (j < play_episodes % len(variants)) for j in range(len(variants))]
 
-        def play_eps():
-            first = 0
-            for j, v in enumerate(variants):
-                if share[j]:
-                    yield from builders[v].play(share[j], play_steps, seed + 7919 * (j + 1), first, bar)
-                first += share[j]
+        def play_eps(j, v, b):
+            return b.play(share[j], play_steps, seed + 7919 * (j + 1), sum(share[:j]), bar)
 
-        result["play_dir"] = write_rlds(out, "playtable_play", feats, play_eps(), overwrite=overwrite,
+        result["play_dir"] = write_rlds(out, "playtable_play", feats, per_variant(play_eps, skip={j for j, k in enumerate(share) if not k}),
+                                        overwrite=overwrite,
                                         description="MJX playtable play data, no language (seer-jax)")
         bar.close()
         result["play_episodes"] = play_episodes

@@ -160,6 +160,13 @@ def _worker(variant, size: int, gl: str) -> _GLWorker:
     return w
 
 
+def close_workers() -> None:
+    """End every render worker (the next `MujocoRenderer` starts its own), e.g. between the variants of a
+    long build."""
+    while _WORKERS:
+        _WORKERS.popitem()[1].close()
+
+
 class MujocoRenderer:
     """OpenGL rendering through `mujoco.Renderer` in a child process, world by world. `gl` is the child's
     MUJOCO_GL (default: `gl_backend()`)."""

@@ -16,8 +16,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from seer_jax.envs import symbolic
-from seer_jax.envs.env import EnvState, PlayTableEnv, SceneState
-from seer_jax.envs.experts import EXPLORE, ScriptedExpert
+from seer_jax.envs.env import EnvState, PlayTableEnv, SceneState, get_env
+from seer_jax.envs.experts import EXPLORE, ScriptedExpert, get_expert
 from seer_jax.envs.tasks import COLORS, Predicates, TASKS
 
 
@@ -123,6 +123,14 @@ def observe_symbolic(env: PlayTableEnv, scene: SceneState) -> list[dict | None]:
 def _predicates_fn(env: PlayTableEnv):
     """`_predicates` of `env`, batched and jit-compiled once per environment."""
     return jax.jit(jax.vmap(lambda s: _predicates(env, s)))
+
+
+def clear_caches() -> None:
+    """Drop the process-wide environments, experts and predicate functions (`get_env`, `get_expert`,
+    `_predicates_fn`) and so their compiled code, e.g. between the variants of a long build."""
+    _predicates_fn.cache_clear()
+    get_expert.cache_clear()
+    get_env.cache_clear()
 
 
 def _predicates(env: PlayTableEnv, s: SceneState) -> dict:

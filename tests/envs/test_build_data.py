@@ -95,3 +95,44 @@ def test_chained_windows_read_back_through_the_loader(tmp_path):
     finally:
         it.close()
     assert seen and seen <= set(PARAPHRASES["turn_on_led"]) | set(PARAPHRASES["turn_off_led"])
+
+
+def test_variants_are_built_one_at_a_time(tmp_path, monkeypatch):
+    """Each variant's builder (environment, expert, renderer and their compiled code) is made when its turn
+    comes and released before the next one is made, in every mode; play skips variants with no episodes."""
+    import gc
+    import weakref
+
+    from seer_jax.envs import build_data
+    from seer_jax.envs.synthetic import synthetic_episode
+
+    alive, events = weakref.WeakSet(), []
+
+    class Builder:
+        def __init__(self, variant, image_size, num_envs, render_backend, expert):
+            gc.collect()
+            events.append(("made", variant, len(alive)))
+            self.variant, self.size = variant, image_size
+            alive.add(self)
+
+        def _episodes(self, n, first_id):
+            for i in range(n):
+                ep = synthetic_episode(first_id + i, 3, self.size, scene_dim=build_data.SCENE_OBS_DIM)
+                ep["episode_metadata"].update(task="turn_on_led", variant=self.variant)
+                yield ep
+
+        def demos(self, tasks, seed, first_id, stats, bar):
+            return self._episodes(len(tasks), first_id)
+
+        def play(self, episodes, steps, seed, first_id, bar):
+            return self._episodes(episodes, first_id)
+
+    monkeypatch.setattr(build_data, "_Builder", Builder)
+    monkeypatch.setattr(build_data, "_release", lambda: events.append(("released",)))
+    r = build_dataset(tmp_path, ["A", "B", "C"], episodes_per_task=1, play_episodes=2, image_size=32,
+                      tasks=["turn_on_led"], progress=False)
+    made = [e for e in events if e[0] == "made"]
+    assert [v for _, v, _ in made] == ["A", "B", "C", "A", "B"]  # demos, then play (C has no play episode)
+    assert all(n == 0 for _, _, n in made)  # no other builder alive when one is made
+    assert [e[0] for e in events] == ["made", "released"] * 5
+    assert r["renderer"] == build_data.select_backend("auto")
