@@ -345,7 +345,8 @@ def build_dataset(out_dir: str | os.PathLike, variants=("A", "B", "C"), episodes
         def play_eps(j, v, b):
             return b.play(share[j], play_steps, seed + 7919 * (j + 1), sum(share[:j]), bar)
 
-        result["play_dir"] = write_rlds(out, "playtable_play", feats, per_variant(play_eps, skip={j for j, k in enumerate(share) if not k}),
+        idle = {j for j, k in enumerate(share) if not k}
+        result["play_dir"] = write_rlds(out, "playtable_play", feats, per_variant(play_eps, skip=idle),
                                         overwrite=overwrite,
                                         description="MJX playtable play data, no language (seer-jax)")
         bar.close()
