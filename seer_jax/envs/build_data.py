@@ -290,13 +290,13 @@ def build_dataset(out_dir: str | os.PathLike, variants=("A", "B", "C"), episodes
     worlds = min(num_envs, max(len(tasks) * demos, -(-play_episodes // len(variants)), chains))
 
     def per_variant(episodes, skip=()):
-        """The episodes `episodes(j, variant, builder)` of each variant in turn but those at indices `skip`,
+        """The episodes `episodes(j, builder)` of each variant `variants[j]` in turn but those at indices `skip`,
         the builder made when its variant's turn comes and released (`_release`) before the next one is made."""
         for j, v in enumerate(variants):
             if j in skip:
                 continue
             b = _Builder(v, image_size, worlds, render_backend, expert)
-            yield from episodes(j, v, b)
+            yield from episodes(j, b)
             del b
             _release()
 
@@ -309,7 +309,7 @@ def build_dataset(out_dir: str | os.PathLike, variants=("A", "B", "C"), episodes
         per_task = [t for t in tasks for _ in range(demos)]
         bar = tqdm(total=len(per_task) * len(variants), desc="demos", unit="ep", disable=not progress)
 
-        def demo_eps(j, v, b):
+        def demo_eps(j, b):
             order = list(np.random.default_rng(seed + j).permutation(per_task))
             return b.demos(order, seed + 101 * j, j * len(per_task), stats, bar)
 
@@ -325,7 +325,7 @@ def build_dataset(out_dir: str | os.PathLike, variants=("A", "B", "C"), episodes
 
         written = [0]  # episodes so far: the next window's episode id
 
-        def chained_eps(j, v, b):
+        def chained_eps(j, b):
             for ep in b.chained(chains, chain_length, tasks, seed + 4099 * (j + 1), j * chains, written[0],
                                 label_tail, counts, bar):
                 written[0] += 1
@@ -342,7 +342,7 @@ def build_dataset(out_dir: str | os.PathLike, variants=("A", "B", "C"), episodes
         bar = tqdm(total=play_episodes, desc="play", unit="ep", disable=not progress)
         share = [play_episodes // len(variants) + (j < play_episodes % len(variants)) for j in range(len(variants))]
 
-        def play_eps(j, v, b):
+        def play_eps(j, b):
             return b.play(share[j], play_steps, seed + 7919 * (j + 1), sum(share[:j]), bar)
 
         idle = {j for j, k in enumerate(share) if not k}

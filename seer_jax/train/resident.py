@@ -48,10 +48,9 @@ colour jitter (not applied inside jit).
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import jax
 import jax.numpy as jnp
@@ -384,7 +383,7 @@ class ResidentSource:
         if any(w and not s for w, s in zip(weights, sizes)):
             raise ValueError(f"weights {list(weights)}: a data set saved with weight 0 has no known size")
         self.probs = np.asarray(mixture_probabilities([float(w) for w in weights], sizes))
-        self.datasets = tuple(dataclasses.replace(e, weight=float(w), probability=float(p))
+        self.datasets = tuple(replace(e, weight=float(w), probability=float(p))
                               for e, w, p in zip(self.datasets, weights, self.probs))
 
     def window_id(self, dataset: int, position: int, start: int) -> int:
