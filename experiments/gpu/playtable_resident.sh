@@ -7,6 +7,7 @@
 #     decodes 'train[:95%]' and 'train[95%:]' of the builders together (`resident_throughput.py
 #     --save-decoded`, preset small at 64 px), adds CLIP's BPE file, and splits the lot into parts under the
 #     ignored folders .set1/ .set2/ ..., each small enough to travel with the checkout in one call.
+#     IMAGE_SIZE=96 decodes at another size (default 64); give `launch` the same.
 # There, one call per part, back to back (files outside the checkout survive only while the machine is warm):
 #   bash experiments/gpu/playtable_resident.sh stash I
 # then
@@ -34,6 +35,7 @@ case ${1:-} in
     for pair in 'train[:95%] train' 'train[95%:] val'; do
       set -- $pair
       python experiments/gpu/resident_throughput.py --data "${datasets%%,*}" --split "$1" --modes none \
+        --image-size "${IMAGE_SIZE:-64}" \
         --save-decoded "$tmp/$2.npz" "data.datasets=$datasets"
     done
     cp "$(python -c "from seer_jax.model.tokenizer import find_vocab; print(find_vocab())")" "$tmp/"
@@ -52,7 +54,7 @@ case ${1:-} in
       SEER_JAX_CLIP_VOCAB=$set/bpe_simple_vocab_16e6.txt.gz PYTHONPATH=$PWD \
         XLA_PYTHON_CLIENT_MEM_FRACTION=$(python3 -c "print(0.9 / $n)") setsid nohup python3 \
         experiments/gpu/resident_train.py --train "$set/train.npz" --val "$set/val.npz" --out "$d" \
-        --pack "$runs/${name}_s${s}_ckpt" ${WEIGHTS:+--weights "$WEIGHTS"} "train.seed=$s" "$@" > "$d.log" 2>&1 &
+        --pack "$runs/${name}_s${s}_ckpt" --image-size "${IMAGE_SIZE:-64}" ${WEIGHTS:+--weights "$WEIGHTS"} "train.seed=$s" "$@" > "$d.log" 2>&1 &
       echo $! > "$d.pid"
       echo "started $d (pid $(cat "$d.pid"))"
     done ;;
