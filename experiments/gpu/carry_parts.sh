@@ -13,11 +13,12 @@ extra=$( [ $# -gt 0 ] && du -cb "$@" | tail -1 | cut -f1 || echo 0)
 part=$(( 64 * 1048576 - tree - extra - 1048576 ))
 dir=$(mktemp -d)
 (cd "$dir" && split -n $(( (size + part - 1) / part )) "$file" part_) && rm "$file"
-touch .git/info/exclude
+exclude=$(git rev-parse --git-path info/exclude)  # also inside a worktree, whose .git is a file
+mkdir -p "$(dirname "$exclude")" && touch "$exclude"
 i=0
 for p in "$dir"/part_*; do
   i=$((i + 1)); mkdir -p "$prefix$i"; mv "$p" "$prefix$i/"
-  grep -qx "/$prefix$i/" .git/info/exclude || echo "/$prefix$i/" >> .git/info/exclude
+  grep -qx "/$prefix$i/" "$exclude" || echo "/$prefix$i/" >> "$exclude"
 done
 rmdir "$dir"
 echo "$i parts of $size bytes in all: $(ls -d "$prefix"[0-9]* | tr '\n' ' ')"
