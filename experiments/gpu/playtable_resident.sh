@@ -23,7 +23,7 @@
 #     rebuilds each seed's checkpoint under RUNS_DIR/NAME_sSEED and runs `eval sim` on D and A (8 tasks, 180 steps
 #     a subtask, CHAINS chains each, default 32), writing RUNS_DIR/NAME_sSEED.eval.json.
 set -eu
-stage=/tmp/rstage set=/tmp/rset runs=/tmp/rruns
+stage=/tmp/rstage${SET_TAG:-} set=/tmp/rset${SET_TAG:-} runs=/tmp/rruns  # SET_TAG=96 keeps a second set beside the first
 tasks=open_drawer,close_drawer,move_slider_left,move_slider_right,turn_on_lightbulb,turn_off_lightbulb,turn_on_led,turn_off_led
 case ${1:-} in
   prepare)
