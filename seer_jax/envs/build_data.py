@@ -99,13 +99,13 @@ def _episode(arr: dict, frames: list, language: str, terminal: bool, meta: dict)
 
 
 def _release() -> None:
-    """Free the compiled code and render workers of the variant just built. Each variant compiles its own
-    environment, expert and renderer, whose code holds thousands of memory mappings; the kernel caps a
-    process's mappings (vm.max_map_count), so a build over dozens of layouts holds one variant's at a time."""
+    """Free the environment and renderer of the variant just built. Every variant runs the same compiled
+    environment and expert code (`WorldParams`), which stays; each builds its own renderer (an OpenGL worker,
+    or MJX-Warp kernels and their compiled function), whose code holds thousands of memory mappings, and the
+    kernel caps a process's mappings (vm.max_map_count), so a build over dozens of layouts holds one at a time."""
     clear_caches()
     close_workers()
     gc.collect()
-    jax.clear_caches()
 
 
 class _Builder:

@@ -120,33 +120,55 @@ def _batched(fn):
     return run
 
 
+# Gripper joint targets' bounds: the TCP workspace, then yaw, pitch, roll.
+_TARGET_LO = np.concatenate([S.WORKSPACE_LO, [-3.3, -0.8, -0.8]])
+_TARGET_HI = np.concatenate([S.WORKSPACE_HI, [3.3, 0.8, 0.8]])
+
+
+@struct.dataclass
+class WorldParams:
+    """What the compiled functions read of one variant, as arguments rather than constants. Every variant
+    has the same model structure (`S.Layout`, array shapes), so all of them run one compiled reset, step,
+    detector and expert per process and batch shape; a new layout costs no compilation."""
+
+    mx: mjx.Model
+    data0: mjx.Data
+    furniture: T.Furniture
+    lights: jax.Array  # (2, 3) where the lightbulb's and the LED's glow spheres sit when on
+    layout: S.Layout = struct.field(pytree_node=False)
+
+
+def _put_model(m: mujoco.MjModel) -> mjx.Model:
+    """`mjx.put_model`, with the one static field that differs between layouts made equal: the bounding
+    radii used only for height-field collisions (the panels beside the drawer change size with the layout;
+    the scene has no height field), so that every variant's model has the same tree structure."""
+    if m.nhfield:
+        raise ValueError("the playtable scene is not expected to hold height fields")
+    mx = mjx.put_model(m)
+    impl = mx._impl
+    return mx.replace(_impl=impl.replace(geom_rbound_hfield=np.zeros_like(impl.geom_rbound_hfield)))
+
+
 class PlayTableEnv:
-    """N worlds of one variant. Methods are pure; `reset`/`step`/`observe` are jit-compiled and batched."""
+    """N worlds of one variant. Methods are pure; `reset`/`step`/`observe` are jit-compiled and batched, and
+    the compiled code is shared by every variant (`WorldParams`)."""
 
     def __init__(self, variant: str = "A"):
         self.variant = S.get_variant(variant)
         self.model = S.build_model(self.variant)
         self.layout = S.Layout.of(self.model)
         self.furniture = T.Furniture.of(self.variant)
-        self.mx = mjx.put_model(self.model)
-        self._data0 = mjx.make_data(self.model)
-        self._lights = S.light_positions(self.variant)
-        self._success_all = T.make_success_all(self.furniture)
-        L = self.layout
-        self._gq = np.array(L.gripper_qpos)
-        self._fq = np.array(L.finger_qpos)
-        self._bq = np.array(L.block_qpos)
-        self._bb = np.array(L.block_body)
-        self._lo = np.concatenate([S.WORKSPACE_LO, [-3.3, -0.8, -0.8]])
-        self._hi = np.concatenate([S.WORKSPACE_HI, [3.3, 0.8, 0.8]])
-        self._reset = jax.jit(jax.vmap(self._reset_one))
-        self.step = jax.jit(_batched(self._step_one))
-        self.scene_state = jax.jit(jax.vmap(self._scene_one))
-        self.observe = jax.jit(jax.vmap(self._observe_one))
-        self.success_all = jax.jit(jax.vmap(self._success_all))
-        self.finite = jax.jit(jax.vmap(self._finite_one))
+        self.mx = _put_model(self.model)
+        lights = S.light_positions(self.variant)
+        self.params = WorldParams(mx=self.mx, data0=mjx.make_data(self.model), furniture=self.furniture,
+                                  lights=jnp.asarray(np.stack([lights["lightbulb"], lights["led"]]), jnp.float32),
+                                  layout=self.layout)
+        self.step = functools.partial(_STEP, self.params)
+        self.scene_state = functools.partial(_SCENE, self.layout)
+        self.observe = functools.partial(_OBSERVE, self.layout)
+        self.success_all = functools.partial(_SUCCESS_ALL, self.furniture)
+        self.finite = _FINITE
 
-    # ------------------------------------------------------------------ reset
     def reset(self, keys: jax.Array, codes: jax.Array, random_start=False) -> EnvState:
         """N worlds from keys (N,) and initial-condition rows `codes` (N, 8) (`seer_jax.envs.symbolic.encode`).
 
@@ -156,178 +178,7 @@ class PlayTableEnv:
         """
         n = keys.shape[0]
         mask = jnp.broadcast_to(jnp.asarray(random_start, bool), (n,))
-        return self._reset(keys, codes, mask)
-
-    def _reset_one(self, key: jax.Array, codes: jax.Array, random_start: jax.Array) -> EnvState:
-        """One world from an initial-condition row `codes` (see `seer_jax.envs.symbolic.encode`)."""
-        L, f = self.layout, self.furniture
-        k = jax.random.split(key, 8)
-        loc = codes[:3]
-        drawer_open, door_right, bulb_on, led_on = codes[3], codes[4], codes[5], codes[6]
-        qpos = jnp.asarray(self.model.qpos0, jnp.float32)
-        # Articulations.
-        drawer_q = jnp.where(drawer_open > 0, jax.random.uniform(k[0], (), minval=0.15, maxval=0.17),
-                             jax.random.uniform(k[0], (), minval=0.0, maxval=0.01))
-        slider_q = jnp.where(door_right > 0, jax.random.uniform(k[1], (), minval=0.265, maxval=0.28),
-                             jax.random.uniform(k[1], (), minval=0.0, maxval=0.015))
-        switch_q = jnp.where(bulb_on > 0, jax.random.uniform(k[2], (), minval=0.045, maxval=0.06),
-                             jax.random.uniform(k[2], (), minval=0.0, maxval=0.015))
-        qpos = qpos.at[L.drawer].set(drawer_q).at[L.slider].set(slider_q).at[L.switch].set(switch_q)
-        qpos = qpos.at[L.button].set(0.0)
-        # Blocks.
-        slots = jnp.asarray(TABLE_SLOTS)[jax.random.permutation(k[3], len(TABLE_SLOTS))[:3]]
-        slots = slots + jax.random.uniform(k[4], (3, 2), minval=-0.015, maxval=0.015)
-        yaws = jax.random.uniform(k[5], (3,), minval=-jnp.pi / 2, maxval=jnp.pi / 2)
-        jit_xy = jax.random.uniform(k[6], (3, 2), minval=-0.01, maxval=0.01)
-        half = T.HALF
-        drawer_y = f.drawer_y - drawer_q
-        drawer_yaw = yaws * 0.15
-        # A block in the drawer keeps its yawed footprint 2 mm clear of the side walls: unclamped, the outer
-        # blocks started up to 8 mm inside a wall, were shot out spinning, and could drive the simulation to NaN.
-        reach = jnp.abs(jnp.cos(drawer_yaw)) * half[:, 0] + jnp.abs(jnp.sin(drawer_yaw)) * half[:, 1]
-        room = S.DRAWER_INNER_HALF_W - 0.002 - reach
-        drawer_dx = jnp.clip((jnp.arange(3) - 1) * 0.07 + jit_xy[:, 0], -room, room)
-        partner = codes[7]
-        pos = []
-        for i in range(3):
-            h = half[i, 2]
-            table = jnp.array([slots[i, 0], slots[i, 1], h])
-            drawer = jnp.array([f.drawer_x + drawer_dx[i], drawer_y + jit_xy[i, 1] * 0.5,
-                                S.DRAWER_FLOOR_Z + 0.002 + h])
-            sl = jnp.array([f.cabinet_x - 0.14 + jit_xy[i, 0], f.cabinet_y + jit_xy[i, 1], S.SHELF_Z + h])
-            sr = sl.at[0].add(0.28)
-            pos.append(jnp.select([loc[i] == LOC_DRAWER, loc[i] == LOC_SLIDER_LEFT, loc[i] == LOC_SLIDER_RIGHT],
-                                  [drawer, sl, sr], table))
-        pos = jnp.stack(pos)
-        # A stacked block goes on top of its partner (which sits on the table).
-        base = pos[partner]
-        for i in range(3):
-            stacked = jnp.array([base[0], base[1], base[2] + half[partner, 2] + half[i, 2] + 0.001])
-            pos = pos.at[i].set(jnp.where(loc[i] == LOC_STACKED_TOP, stacked, pos[i]))
-        in_shelf = (loc == LOC_SLIDER_LEFT) | (loc == LOC_SLIDER_RIGHT)
-        in_drawer = loc == LOC_DRAWER
-        yaw = jnp.where(in_shelf, jnp.pi / 2 + yaws * 0.15, jnp.where(in_drawer, drawer_yaw, yaws))
-        yaw = jnp.where(loc == LOC_STACKED_TOP, yaw[partner] + yaws * 0.2, yaw)
-        for i in range(3):
-            a = L.block_qpos[i]
-            qpos = qpos.at[a:a + 3].set(pos[i]).at[a + 3:a + 7].set(_yaw_quat(yaw[i]))
-        # Gripper near home and open, or (random_start) at a random collision-free pose, open or closed.
-        g = jnp.asarray(S.HOME) + jax.random.uniform(k[7], (3,), minval=-0.03, maxval=0.03)
-        gyaw = jax.random.uniform(jax.random.fold_in(key, 1), (), minval=-0.3, maxval=0.3)
-        rg, ryaw, rgrip = self._random_pose(jax.random.fold_in(key, 2), pos, yaw, drawer_q, switch_q, slider_q, g,
-                                             gyaw)
-        g, gyaw = jnp.where(random_start, rg, g), jnp.where(random_start, ryaw, gyaw)
-        grip = jnp.where(random_start, rgrip, 1.0)
-        qpos = qpos.at[self._gq].set(jnp.concatenate([g, jnp.array([gyaw, 0.0, 0.0])]))
-        qpos = qpos.at[self._fq].set(jnp.where(grip > 0, S.FINGER_RANGE[1], S.FINGER_RANGE[0]))
-        d = self._data0.replace(qpos=qpos, qvel=jnp.zeros_like(self._data0.qvel))
-        d = d.replace(ctrl=self._ctrl(qpos[self._gq], grip))
-        state = EnvState(data=d, target=qpos[self._gq], grip=grip, led=(led_on > 0).astype(jnp.float32),
-                         latched=jnp.array(False), t=jnp.array(0, jnp.int32))
-        state = state.replace(data=self._place_lights(state.data, bulb_on > 0, led_on > 0))
-        return state.replace(data=mjx.kinematics(self.mx, state.data))
-
-    def _finger_obstacles(self, block_pos, block_yaw, drawer_q, switch_q, slider_q):
-        """(centre xy (M, 2), half extents xy (M, 2), top z (M,)) of what the fingers collide with, as boxes
-        aligned with the world axes (yawed blocks by their bounding boxes)."""
-        f, v = self.furniture, self.variant
-        c, s_ = jnp.abs(jnp.cos(block_yaw)), jnp.abs(jnp.sin(block_yaw))
-        half = T.HALF
-        block_half = jnp.stack([c * half[:, 0] + s_ * half[:, 1], s_ * half[:, 0] + c * half[:, 1]], axis=1)
-        front = f.drawer_y - drawer_q - f.drawer_depth / 2  # the drawer front's outer face
-        fixed = [  # centre x, centre y, half x, half y, top z
-            (v.button_xy[0], v.button_xy[1], 0.024, 0.024, 0.036),
-            (v.switch_xy[0] + switch_q, v.switch_xy[1], 0.012, 0.02, 0.052),
-            (f.drawer_x, front - 0.018, S.DRAWER_HALF_W + 0.004, 0.030, 0.08),
-            (f.door_x0 + slider_q, S.CAB_FRONT_Y - 0.041, 0.006, 0.006, S.SHELF_Z + 0.115),
-        ]
-        rows = jnp.stack([jnp.stack([jnp.asarray(x, jnp.float32) for x in r]) for r in fixed])
-        centre = jnp.concatenate([block_pos[:, :2], rows[:, :2]])
-        halves = jnp.concatenate([block_half, rows[:, 2:4]])
-        top = jnp.concatenate([block_pos[:, 2] + half[:, 2], rows[:, 4]])
-        return centre, halves, top
-
-    def _random_pose(self, key, block_pos, block_yaw, drawer_q, switch_q, slider_q, home, home_yaw):
-        """(TCP xyz, yaw, grip) of a random start whose fingers clear every obstacle (see `reset`)."""
-        k1, k2, k3 = jax.random.split(key, 3)
-        tcp = jax.random.uniform(k1, (START_TRIES, 3), minval=START_LO, maxval=START_HI)
-        yaw = jax.random.uniform(k2, (START_TRIES,), minval=-START_YAW, maxval=START_YAW)
-        grip = jnp.where(jax.random.bernoulli(k3, 0.5, (START_TRIES,)), 1.0, -1.0)
-        ax = jnp.where(grip > 0, FINGER_REACH[0], FINGER_REACH[1])
-        ay = FINGER_REACH[2]
-        c, s_ = jnp.abs(jnp.cos(yaw)), jnp.abs(jnp.sin(yaw))
-        reach = jnp.stack([c * ax + s_ * ay, s_ * ax + c * ay], axis=1)  # (C, 2) the fingers' bounding box
-        centre, halves, top = self._finger_obstacles(block_pos, block_yaw, drawer_q, switch_q, slider_q)
-        gap = jnp.abs(tcp[:, None, :2] - centre[None]) - reach[:, None] - halves[None]  # (C, M, 2)
-        apart = jnp.any(gap > START_CLEARANCE, axis=-1)
-        above = tcp[:, None, 2] - FINGER_BELOW_TCP > top[None] + START_CLEARANCE
-        clear = jnp.all(apart | above, axis=1)
-        i = jnp.argmax(clear)
-        ok = clear[i]
-        return (jnp.where(ok, tcp[i], home), jnp.where(ok, yaw[i], home_yaw), jnp.where(ok, grip[i], 1.0))
-
-    def _ctrl(self, gq: jax.Array, grip: jax.Array) -> jax.Array:
-        """Actuator targets: gripper joints (x, y, z, yaw, pitch, roll), then both fingers."""
-        finger = jnp.where(grip > 0, S.FINGER_RANGE[1], S.FINGER_RANGE[0])
-        return jnp.concatenate([gq, jnp.stack([finger, finger])])
-
-    def _place_lights(self, d: mjx.Data, bulb_on, led_on) -> mjx.Data:
-        L = self.layout
-        hidden = jnp.asarray(S.HIDDEN)
-        mp = d.mocap_pos
-        mp = mp.at[L.mocap_lightbulb].set(jnp.where(bulb_on, jnp.asarray(self._lights["lightbulb"]), hidden))
-        mp = mp.at[L.mocap_led].set(jnp.where(led_on, jnp.asarray(self._lights["led"]), hidden))
-        return d.replace(mocap_pos=mp)
-
-    # ------------------------------------------------------------------ step
-    def _step_one(self, state: EnvState, action: jax.Array) -> EnvState:
-        L = self.layout
-        a = jnp.clip(action.astype(jnp.float32), -1.0, 1.0)
-        q = state.data.qpos
-        gq = q[self._gq]  # x y z yaw pitch roll
-        delta = jnp.concatenate([a[:3] * MAX_REL_POS, a[5:2:-1] * MAX_REL_ORN])  # to x y z yaw pitch roll
-        lead = jnp.array([MAX_LEAD_POS] * 3 + [MAX_LEAD_ORN] * 3)
-        target = jnp.clip(state.target + delta, gq - lead, gq + lead)
-        target = jnp.clip(target, jnp.asarray(self._lo), jnp.asarray(self._hi))
-        grip = jnp.where(a[6] > 0, 1.0, -1.0)
-        d = state.data.replace(ctrl=self._ctrl(target, grip))
-
-        def body(d, _):
-            return mjx.step(self.mx, d), None
-
-        d, _ = jax.lax.scan(body, d, None, length=S.SUBSTEPS)
-        button = d.qpos[L.button]
-        pressed = button < T.BUTTON_PRESSED
-        led = jnp.where(pressed & ~state.latched, 1.0 - state.led, state.led)
-        latched = jnp.where(pressed, True, jnp.where(button > 0.5 * T.BUTTON_PRESSED, False, state.latched))
-        d = self._place_lights(d, d.qpos[L.switch] > T.SWITCH_ON, led > 0.5)
-        return EnvState(data=d, target=target, grip=grip, led=led, latched=latched, t=state.t + 1)
-
-    # ------------------------------------------------------------------ reading the state
-    @staticmethod
-    def _finite_one(state: EnvState) -> jax.Array:
-        """False where the simulation diverged (a non-finite position or velocity)."""
-        return jnp.isfinite(state.data.qpos).all() & jnp.isfinite(state.data.qvel).all()
-
-    def _scene_one(self, state: EnvState) -> SceneState:
-        L, d = self.layout, state.data
-        q = d.qpos
-        gq = q[self._gq]
-        return SceneState(
-            drawer=q[L.drawer], slider=q[L.slider], button=q[L.button], switch=q[L.switch],
-            lights=jnp.stack([(q[L.switch] > T.SWITCH_ON).astype(jnp.float32), state.led]),
-            block_pos=d.xpos[self._bb], block_mat=d.xmat[self._bb].reshape(3, 3, 3),
-            tcp=gq[:3], tcp_mat=d.xmat[L.gripper_body].reshape(3, 3),
-            angles=jnp.stack([gq[5], gq[4], gq[3]]), fingers=q[self._fq], grip=state.grip, target=state.target,
-        )
-
-    def _observe_one(self, state: EnvState) -> tuple[jax.Array, jax.Array]:
-        """(robot_obs (7,), scene_obs (24,)) float32."""
-        s = self._scene_one(state)
-        robot = jnp.concatenate([s.tcp, s.angles, s.grip[None]])
-        blocks = [jnp.concatenate([s.block_pos[i], euler_xyz(s.block_mat[i])]) for i in range(3)]
-        scene = jnp.concatenate([jnp.stack([s.slider, s.drawer, s.button, s.switch]), s.lights] + blocks)
-        return robot.astype(jnp.float32), scene.astype(jnp.float32)
+        return _RESET(self.params, keys, codes, mask)
 
     def cpu_data(self, state: EnvState, i: int, d: mujoco.MjData | None = None) -> mujoco.MjData:
         """World `i` of a batched state as a CPU `mujoco.MjData` (positions only, kinematics done)."""
@@ -338,7 +189,199 @@ class PlayTableEnv:
         return d
 
 
+# ---------------------------------------------------------------------- reset
+def _reset_one(p: WorldParams, key: jax.Array, codes: jax.Array, random_start: jax.Array) -> EnvState:
+    """One world from an initial-condition row `codes` (see `seer_jax.envs.symbolic.encode`)."""
+    L, f = p.layout, p.furniture
+    k = jax.random.split(key, 8)
+    loc = codes[:3]
+    drawer_open, door_right, bulb_on, led_on = codes[3], codes[4], codes[5], codes[6]
+    qpos = jnp.asarray(p.mx.qpos0, jnp.float32)
+    # Articulations.
+    drawer_q = jnp.where(drawer_open > 0, jax.random.uniform(k[0], (), minval=0.15, maxval=0.17),
+                         jax.random.uniform(k[0], (), minval=0.0, maxval=0.01))
+    slider_q = jnp.where(door_right > 0, jax.random.uniform(k[1], (), minval=0.265, maxval=0.28),
+                         jax.random.uniform(k[1], (), minval=0.0, maxval=0.015))
+    switch_q = jnp.where(bulb_on > 0, jax.random.uniform(k[2], (), minval=0.045, maxval=0.06),
+                         jax.random.uniform(k[2], (), minval=0.0, maxval=0.015))
+    qpos = qpos.at[L.drawer].set(drawer_q).at[L.slider].set(slider_q).at[L.switch].set(switch_q)
+    qpos = qpos.at[L.button].set(0.0)
+    # Blocks.
+    slots = jnp.asarray(TABLE_SLOTS)[jax.random.permutation(k[3], len(TABLE_SLOTS))[:3]]
+    slots = slots + jax.random.uniform(k[4], (3, 2), minval=-0.015, maxval=0.015)
+    yaws = jax.random.uniform(k[5], (3,), minval=-jnp.pi / 2, maxval=jnp.pi / 2)
+    jit_xy = jax.random.uniform(k[6], (3, 2), minval=-0.01, maxval=0.01)
+    half = T.HALF
+    drawer_y = f.drawer_y - drawer_q
+    drawer_yaw = yaws * 0.15
+    # A block in the drawer keeps its yawed footprint 2 mm clear of the side walls: unclamped, the outer
+    # blocks started up to 8 mm inside a wall, were shot out spinning, and could drive the simulation to NaN.
+    reach = jnp.abs(jnp.cos(drawer_yaw)) * half[:, 0] + jnp.abs(jnp.sin(drawer_yaw)) * half[:, 1]
+    room = S.DRAWER_INNER_HALF_W - 0.002 - reach
+    drawer_dx = jnp.clip((jnp.arange(3) - 1) * 0.07 + jit_xy[:, 0], -room, room)
+    partner = codes[7]
+    pos = []
+    for i in range(3):
+        h = half[i, 2]
+        table = jnp.array([slots[i, 0], slots[i, 1], h])
+        drawer = jnp.array([f.drawer_x + drawer_dx[i], drawer_y + jit_xy[i, 1] * 0.5,
+                            S.DRAWER_FLOOR_Z + 0.002 + h])
+        sl = jnp.array([f.cabinet_x - 0.14 + jit_xy[i, 0], f.cabinet_y + jit_xy[i, 1], S.SHELF_Z + h])
+        sr = sl.at[0].add(0.28)
+        pos.append(jnp.select([loc[i] == LOC_DRAWER, loc[i] == LOC_SLIDER_LEFT, loc[i] == LOC_SLIDER_RIGHT],
+                              [drawer, sl, sr], table))
+    pos = jnp.stack(pos)
+    # A stacked block goes on top of its partner (which sits on the table).
+    base = pos[partner]
+    for i in range(3):
+        stacked = jnp.array([base[0], base[1], base[2] + half[partner, 2] + half[i, 2] + 0.001])
+        pos = pos.at[i].set(jnp.where(loc[i] == LOC_STACKED_TOP, stacked, pos[i]))
+    in_shelf = (loc == LOC_SLIDER_LEFT) | (loc == LOC_SLIDER_RIGHT)
+    in_drawer = loc == LOC_DRAWER
+    yaw = jnp.where(in_shelf, jnp.pi / 2 + yaws * 0.15, jnp.where(in_drawer, drawer_yaw, yaws))
+    yaw = jnp.where(loc == LOC_STACKED_TOP, yaw[partner] + yaws * 0.2, yaw)
+    for i in range(3):
+        a = L.block_qpos[i]
+        qpos = qpos.at[a:a + 3].set(pos[i]).at[a + 3:a + 7].set(_yaw_quat(yaw[i]))
+    # Gripper near home and open, or (random_start) at a random collision-free pose, open or closed.
+    g = jnp.asarray(S.HOME) + jax.random.uniform(k[7], (3,), minval=-0.03, maxval=0.03)
+    gyaw = jax.random.uniform(jax.random.fold_in(key, 1), (), minval=-0.3, maxval=0.3)
+    rg, ryaw, rgrip = _random_pose(p, jax.random.fold_in(key, 2), pos, yaw, drawer_q, switch_q, slider_q, g, gyaw)
+    g, gyaw = jnp.where(random_start, rg, g), jnp.where(random_start, ryaw, gyaw)
+    grip = jnp.where(random_start, rgrip, 1.0)
+    qpos = qpos.at[_gripper_q(L)].set(jnp.concatenate([g, jnp.array([gyaw, 0.0, 0.0])]))
+    qpos = qpos.at[_finger_q(L)].set(jnp.where(grip > 0, S.FINGER_RANGE[1], S.FINGER_RANGE[0]))
+    d = p.data0.replace(qpos=qpos, qvel=jnp.zeros_like(p.data0.qvel))
+    d = d.replace(ctrl=_ctrl(qpos[_gripper_q(L)], grip))
+    state = EnvState(data=d, target=qpos[_gripper_q(L)], grip=grip, led=(led_on > 0).astype(jnp.float32),
+                     latched=jnp.array(False), t=jnp.array(0, jnp.int32))
+    state = state.replace(data=_place_lights(p, state.data, bulb_on > 0, led_on > 0))
+    return state.replace(data=mjx.kinematics(p.mx, state.data))
+
+
+def _finger_obstacles(f: T.Furniture, block_pos, block_yaw, drawer_q, switch_q, slider_q):
+    """(centre xy (M, 2), half extents xy (M, 2), top z (M,)) of what the fingers collide with, as boxes
+    aligned with the world axes (yawed blocks by their bounding boxes)."""
+    c, s_ = jnp.abs(jnp.cos(block_yaw)), jnp.abs(jnp.sin(block_yaw))
+    half = T.HALF
+    block_half = jnp.stack([c * half[:, 0] + s_ * half[:, 1], s_ * half[:, 0] + c * half[:, 1]], axis=1)
+    front = f.drawer_y - drawer_q - f.drawer_depth / 2  # the drawer front's outer face
+    fixed = [  # centre x, centre y, half x, half y, top z
+        (f.button_xy[0], f.button_xy[1], 0.024, 0.024, 0.036),
+        (f.switch_xy[0] + switch_q, f.switch_xy[1], 0.012, 0.02, 0.052),
+        (f.drawer_x, front - 0.018, S.DRAWER_HALF_W + 0.004, 0.030, 0.08),
+        (f.door_x0 + slider_q, S.CAB_FRONT_Y - 0.041, 0.006, 0.006, S.SHELF_Z + 0.115),
+    ]
+    rows = jnp.stack([jnp.stack([jnp.asarray(x, jnp.float32) for x in r]) for r in fixed])
+    centre = jnp.concatenate([block_pos[:, :2], rows[:, :2]])
+    halves = jnp.concatenate([block_half, rows[:, 2:4]])
+    top = jnp.concatenate([block_pos[:, 2] + half[:, 2], rows[:, 4]])
+    return centre, halves, top
+
+
+def _random_pose(p: WorldParams, key, block_pos, block_yaw, drawer_q, switch_q, slider_q, home, home_yaw):
+    """(TCP xyz, yaw, grip) of a random start whose fingers clear every obstacle (see `reset`)."""
+    k1, k2, k3 = jax.random.split(key, 3)
+    tcp = jax.random.uniform(k1, (START_TRIES, 3), minval=START_LO, maxval=START_HI)
+    yaw = jax.random.uniform(k2, (START_TRIES,), minval=-START_YAW, maxval=START_YAW)
+    grip = jnp.where(jax.random.bernoulli(k3, 0.5, (START_TRIES,)), 1.0, -1.0)
+    ax = jnp.where(grip > 0, FINGER_REACH[0], FINGER_REACH[1])
+    ay = FINGER_REACH[2]
+    c, s_ = jnp.abs(jnp.cos(yaw)), jnp.abs(jnp.sin(yaw))
+    reach = jnp.stack([c * ax + s_ * ay, s_ * ax + c * ay], axis=1)  # (C, 2) the fingers' bounding box
+    centre, halves, top = _finger_obstacles(p.furniture, block_pos, block_yaw, drawer_q, switch_q, slider_q)
+    gap = jnp.abs(tcp[:, None, :2] - centre[None]) - reach[:, None] - halves[None]  # (C, M, 2)
+    apart = jnp.any(gap > START_CLEARANCE, axis=-1)
+    above = tcp[:, None, 2] - FINGER_BELOW_TCP > top[None] + START_CLEARANCE
+    clear = jnp.all(apart | above, axis=1)
+    i = jnp.argmax(clear)
+    ok = clear[i]
+    return (jnp.where(ok, tcp[i], home), jnp.where(ok, yaw[i], home_yaw), jnp.where(ok, grip[i], 1.0))
+
+
+def _ctrl(gq: jax.Array, grip: jax.Array) -> jax.Array:
+    """Actuator targets: gripper joints (x, y, z, yaw, pitch, roll), then both fingers."""
+    finger = jnp.where(grip > 0, S.FINGER_RANGE[1], S.FINGER_RANGE[0])
+    return jnp.concatenate([gq, jnp.stack([finger, finger])])
+
+
+def _place_lights(p: WorldParams, d: mjx.Data, bulb_on, led_on) -> mjx.Data:
+    L = p.layout
+    hidden = jnp.asarray(S.HIDDEN)
+    mp = d.mocap_pos
+    mp = mp.at[L.mocap_lightbulb].set(jnp.where(bulb_on, p.lights[0], hidden))
+    mp = mp.at[L.mocap_led].set(jnp.where(led_on, p.lights[1], hidden))
+    return d.replace(mocap_pos=mp)
+
+# ---------------------------------------------------------------------- step
+def _step_one(p: WorldParams, state: EnvState, action: jax.Array) -> EnvState:
+    L = p.layout
+    a = jnp.clip(action.astype(jnp.float32), -1.0, 1.0)
+    q = state.data.qpos
+    gq = q[_gripper_q(L)]  # x y z yaw pitch roll
+    delta = jnp.concatenate([a[:3] * MAX_REL_POS, a[5:2:-1] * MAX_REL_ORN])  # to x y z yaw pitch roll
+    lead = jnp.array([MAX_LEAD_POS] * 3 + [MAX_LEAD_ORN] * 3)
+    target = jnp.clip(state.target + delta, gq - lead, gq + lead)
+    target = jnp.clip(target, jnp.asarray(_TARGET_LO), jnp.asarray(_TARGET_HI))
+    grip = jnp.where(a[6] > 0, 1.0, -1.0)
+    d = state.data.replace(ctrl=_ctrl(target, grip))
+
+    def body(d, _):
+        return mjx.step(p.mx, d), None
+
+    d, _ = jax.lax.scan(body, d, None, length=S.SUBSTEPS)
+    button = d.qpos[L.button]
+    pressed = button < T.BUTTON_PRESSED
+    led = jnp.where(pressed & ~state.latched, 1.0 - state.led, state.led)
+    latched = jnp.where(pressed, True, jnp.where(button > 0.5 * T.BUTTON_PRESSED, False, state.latched))
+    d = _place_lights(p, d, d.qpos[L.switch] > T.SWITCH_ON, led > 0.5)
+    return EnvState(data=d, target=target, grip=grip, led=led, latched=latched, t=state.t + 1)
+
+# ---------------------------------------------------------------------- reading the state
+def _finite_one(state: EnvState) -> jax.Array:
+    """False where the simulation diverged (a non-finite position or velocity)."""
+    return jnp.isfinite(state.data.qpos).all() & jnp.isfinite(state.data.qvel).all()
+
+
+def _scene_one(L: S.Layout, state: EnvState) -> SceneState:
+    d = state.data
+    q = d.qpos
+    gq = q[_gripper_q(L)]
+    return SceneState(
+        drawer=q[L.drawer], slider=q[L.slider], button=q[L.button], switch=q[L.switch],
+        lights=jnp.stack([(q[L.switch] > T.SWITCH_ON).astype(jnp.float32), state.led]),
+        block_pos=d.xpos[np.array(L.block_body)], block_mat=d.xmat[np.array(L.block_body)].reshape(3, 3, 3),
+        tcp=gq[:3], tcp_mat=d.xmat[L.gripper_body].reshape(3, 3),
+        angles=jnp.stack([gq[5], gq[4], gq[3]]), fingers=q[_finger_q(L)], grip=state.grip, target=state.target,
+    )
+
+
+def _observe_one(L: S.Layout, state: EnvState) -> tuple[jax.Array, jax.Array]:
+    """(robot_obs (7,), scene_obs (24,)) float32."""
+    s = _scene_one(L, state)
+    robot = jnp.concatenate([s.tcp, s.angles, s.grip[None]])
+    blocks = [jnp.concatenate([s.block_pos[i], euler_xyz(s.block_mat[i])]) for i in range(3)]
+    scene = jnp.concatenate([jnp.stack([s.slider, s.drawer, s.button, s.switch]), s.lights] + blocks)
+    return robot.astype(jnp.float32), scene.astype(jnp.float32)
+
+
+def _gripper_q(L: S.Layout) -> np.ndarray:
+    return np.array(L.gripper_qpos)
+
+
+def _finger_q(L: S.Layout) -> np.ndarray:
+    return np.array(L.finger_qpos)
+
+
+_RESET = jax.jit(lambda p, keys, codes, mask: jax.vmap(functools.partial(_reset_one, p))(keys, codes, mask))
+_STEP = jax.jit(lambda p, state, action: _batched(functools.partial(_step_one, p))(state, action))
+_SCENE = jax.jit(lambda L, state: jax.vmap(functools.partial(_scene_one, L))(state), static_argnums=0)
+_OBSERVE = jax.jit(lambda L, state: jax.vmap(functools.partial(_observe_one, L))(state), static_argnums=0)
+_SUCCESS_ALL = jax.jit(lambda f, start, now: jax.vmap(T.make_success_all(f))(start, now))
+_FINITE = jax.jit(jax.vmap(_finite_one))
+
+
 @functools.lru_cache(maxsize=None)
 def get_env(variant: str) -> PlayTableEnv:
-    """The process-wide environment of a variant: its jit-compiled functions are built once and reused."""
+    """The process-wide environment of a variant (its model and `WorldParams` are built once)."""
     return PlayTableEnv(variant)

@@ -357,19 +357,9 @@ class ScriptedExpert:
 
     def __init__(self, env: E.PlayTableEnv, config: ExpertConfig = ExpertConfig()):
         self.env, self.config = env, config
-        planner = Planner(env.furniture)
-        f = env.furniture
-        branches = [lambda s, k, fn=fn: fn(s, T.Predicates(f, s)) for fn in planner.branches()]
-        branches.append(lambda s, k: planner.explore(s, k))
-
-        def plan_one(scene, task, key):
-            plan, n = jax.lax.switch(task, branches, scene, key)
-            z = jnp.zeros((), jnp.int32)
-            return ExpertState(plan=plan, n=n, phase=z, t_phase=z, t_reached=z)
-
-        self.start = jax.jit(jax.vmap(plan_one))
-        self.act = jax.jit(jax.vmap(self._act_one))
-        self.finished = jax.jit(jax.vmap(lambda st: st.phase >= st.n))
+        self.start = functools.partial(_START, env.furniture)
+        self.act = functools.partial(_ACT, config)
+        self.finished = _FINISHED
 
     def restart(self, old: ExpertState, new: ExpertState, mask) -> ExpertState:
         """Take the freshly planned `new` where `mask` is set, keep `old` elsewhere."""
@@ -384,30 +374,46 @@ class ScriptedExpert:
         fresh = self.start(scene, jnp.asarray(task_ids, jnp.int32), jax.random.split(key, len(mask)))
         return self.restart(st, fresh, jnp.asarray(mask))
 
-    def _act_one(self, st: ExpertState, scene: E.SceneState, key: jax.Array):
-        cfg = self.config
-        w = st.plan[jnp.minimum(st.phase, st.n - 1)]
-        err = w[:3] - scene.tcp
-        yaw_err = w[3] - scene.angles[2]
-        cap = cfg.speed * w[7]
-        # Steer the commanded target (privileged) onto the waypoint; judge arrival by the measured pose.
-        tgt = scene.target
-        a_pos = jnp.clip((w[:3] - tgt[:3]) / E.MAX_REL_POS, -cap, cap)
-        a_orn = jnp.clip(jnp.stack([-tgt[5], -tgt[4], w[3] - tgt[3]]) / E.MAX_REL_ORN, -cap, cap)
-        noise = cfg.noise * jax.random.normal(key, (6,))
-        a = jnp.concatenate([jnp.clip(a_pos + noise[:3], -1, 1), jnp.clip(a_orn + noise[3:], -1, 1), w[4][None]])
-        reached = (jnp.linalg.norm(err) < w[5]) & (jnp.abs(yaw_err) < 0.08)
-        t_reached = jnp.where(reached, st.t_reached + 1, 0)
-        done_phase = ((t_reached > w[6]) | (st.t_phase >= PHASE_TIMEOUT)) & (st.phase < st.n)
-        phase = jnp.where(done_phase, st.phase + 1, st.phase)
-        st = st.replace(phase=phase, t_phase=jnp.where(done_phase, 0, st.t_phase + 1),
-                        t_reached=jnp.where(done_phase, 0, t_reached))
-        return st, a
+
+def _plan_one(f: T.Furniture, scene: E.SceneState, task: jax.Array, key: jax.Array) -> ExpertState:
+    planner = Planner(f)
+    branches = [lambda s, k, fn=fn: fn(s, T.Predicates(f, s)) for fn in planner.branches()]
+    branches.append(lambda s, k: planner.explore(s, k))
+    plan, n = jax.lax.switch(task, branches, scene, key)
+    z = jnp.zeros((), jnp.int32)
+    return ExpertState(plan=plan, n=n, phase=z, t_phase=z, t_reached=z)
+
+
+def _act_one(cfg: ExpertConfig, st: ExpertState, scene: E.SceneState, key: jax.Array):
+    w = st.plan[jnp.minimum(st.phase, st.n - 1)]
+    err = w[:3] - scene.tcp
+    yaw_err = w[3] - scene.angles[2]
+    cap = cfg.speed * w[7]
+    # Steer the commanded target (privileged) onto the waypoint; judge arrival by the measured pose.
+    tgt = scene.target
+    a_pos = jnp.clip((w[:3] - tgt[:3]) / E.MAX_REL_POS, -cap, cap)
+    a_orn = jnp.clip(jnp.stack([-tgt[5], -tgt[4], w[3] - tgt[3]]) / E.MAX_REL_ORN, -cap, cap)
+    noise = cfg.noise * jax.random.normal(key, (6,))
+    a = jnp.concatenate([jnp.clip(a_pos + noise[:3], -1, 1), jnp.clip(a_orn + noise[3:], -1, 1), w[4][None]])
+    reached = (jnp.linalg.norm(err) < w[5]) & (jnp.abs(yaw_err) < 0.08)
+    t_reached = jnp.where(reached, st.t_reached + 1, 0)
+    done_phase = ((t_reached > w[6]) | (st.t_phase >= PHASE_TIMEOUT)) & (st.phase < st.n)
+    phase = jnp.where(done_phase, st.phase + 1, st.phase)
+    st = st.replace(phase=phase, t_phase=jnp.where(done_phase, 0, st.t_phase + 1),
+                    t_reached=jnp.where(done_phase, 0, t_reached))
+    return st, a
+
+
+# Compiled once per process and batch shape: the furniture is an argument and the configuration a static one.
+_START = jax.jit(lambda f, scene, tasks, keys: jax.vmap(functools.partial(_plan_one, f))(scene, tasks, keys))
+_ACT = jax.jit(lambda cfg, st, scene, keys: jax.vmap(functools.partial(_act_one, cfg))(st, scene, keys),
+               static_argnums=0)
+_FINISHED = jax.jit(jax.vmap(lambda st: st.phase >= st.n))
 
 
 @functools.lru_cache(maxsize=None)
 def get_expert(env: E.PlayTableEnv, config: ExpertConfig = ExpertConfig()) -> ScriptedExpert:
-    """The process-wide expert of an environment and configuration (compiled once)."""
+    """The process-wide expert of an environment and configuration."""
     return ScriptedExpert(env, config)
 
 

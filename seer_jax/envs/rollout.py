@@ -18,7 +18,7 @@ import numpy as np
 from seer_jax.envs import symbolic
 from seer_jax.envs.env import EnvState, PlayTableEnv, SceneState, get_env
 from seer_jax.envs.experts import EXPLORE, ScriptedExpert, get_expert
-from seer_jax.envs.tasks import COLORS, Predicates, TASKS
+from seer_jax.envs.tasks import COLORS, TASKS, Furniture, Predicates
 
 
 @dataclass
@@ -92,7 +92,7 @@ def run_subtasks(env: PlayTableEnv, expert: ScriptedExpert, state: EnvState, tas
 
 def observe_symbolic(env: PlayTableEnv, scene: SceneState) -> list[dict | None]:
     """The symbolic state of each world read from the simulation (None where a block is nowhere known)."""
-    pred = _predicates_fn(env)(scene)
+    pred = _PREDICATES(env.furniture, scene)
     pred = jax.tree_util.tree_map(np.asarray, pred)
     out = []
     for i in range(len(pred["desk"])):
@@ -119,25 +119,21 @@ def observe_symbolic(env: PlayTableEnv, scene: SceneState) -> list[dict | None]:
     return out
 
 
-@functools.lru_cache(maxsize=None)
-def _predicates_fn(env: PlayTableEnv):
-    """`_predicates` of `env`, batched and jit-compiled once per environment."""
-    return jax.jit(jax.vmap(lambda s: _predicates(env, s)))
-
-
 def clear_caches() -> None:
-    """Drop the process-wide environments, experts and predicate functions (`get_env`, `get_expert`,
-    `_predicates_fn`) and so their compiled code, e.g. between the variants of a long build."""
-    _predicates_fn.cache_clear()
+    """Drop the process-wide environments and experts (`get_env`, `get_expert`), e.g. between the variants of
+    a long build; the compiled code they run is shared by every variant and stays."""
     get_expert.cache_clear()
     get_env.cache_clear()
 
 
-def _predicates(env: PlayTableEnv, s: SceneState) -> dict:
-    p = Predicates(env.furniture, s)
+def _predicates(f: Furniture, s: SceneState) -> dict:
+    p = Predicates(f, s)
     return {"desk": p.on_desk(), "drawer_in": p.in_drawer(), "slider_in": p.in_slider(), "grasped": p.grasped(),
             "stacked": p.stacked(), "drawer": s.drawer, "slider": s.slider, "lights": s.lights,
             "block_x": s.block_pos[:, 0]}
+
+
+_PREDICATES = jax.jit(lambda f, s: jax.vmap(functools.partial(_predicates, f))(s))
 
 
 def random_valid_task(rng: np.random.Generator, s: dict | None) -> int:

@@ -288,7 +288,7 @@ def build_mjcf(v: Variant) -> str:
       </body>
     </body>"""
     static_cam = '<camera name="static_cam" pos="0 -0.72 0.62" xyaxes="1 0 0 0 0.60 0.80" fovy="52"/>'
-    return f"""<mujoco model="seer_playtable_{v.name}">
+    return f"""<mujoco model="seer_playtable">
   <compiler angle="radian" autolimits="true"/>
   <option timestep="{TIMESTEP}" iterations="5" ls_iterations="6" solver="Newton" cone="pyramidal" integrator="Euler">
     <flag eulerdamp="enable"/>

@@ -13,11 +13,11 @@ closed on it, "stacked on B" = resting on B's top face. Thresholds are the modul
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from flax import struct
 
 from seer_jax.envs import scene as S
 
@@ -108,9 +108,10 @@ def instruction(task: str, rng: np.random.Generator | None = None) -> str:
     return options[0] if rng is None else options[int(rng.integers(len(options)))]
 
 
-@dataclass(frozen=True)
+@struct.dataclass
 class Furniture:
-    """Static positions of one variant that the detectors and experts need."""
+    """Static positions of one variant that the detectors and experts need (a pytree: the compiled code
+    takes them as arguments, so one compilation serves every variant)."""
 
     drawer_x: float
     drawer_y: float  # drawer body centre when closed
