@@ -13,9 +13,9 @@ from seer_jax.envs.experts import get_expert, task_ids
 
 
 def test_variants_share_one_structure():
-    ref = jax.tree_util.tree_structure(get_env("A").params)
-    for v in ("D", "R7", "R40"):
-        assert jax.tree_util.tree_structure(get_env(v).params) == ref, v
+    ref = jax.tree_util.tree_structure(E.PlayTableEnv("A").params)
+    for v in ["B", "C", "D"] + [f"R{i}" for i in range(60)]:
+        assert jax.tree_util.tree_structure(E.PlayTableEnv(v).params) == ref, v
 
 
 def test_a_second_variant_compiles_nothing_and_uses_its_own_furniture():
