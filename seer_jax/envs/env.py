@@ -158,9 +158,8 @@ class PlayTableEnv:
         self.model = S.build_model(self.variant)
         self.layout = S.Layout.of(self.model)
         self.furniture = T.Furniture.of(self.variant)
-        self.mx = _put_model(self.model)
         lights = S.light_positions(self.variant)
-        self.params = WorldParams(mx=self.mx, data0=mjx.make_data(self.model), furniture=self.furniture,
+        self.params = WorldParams(mx=_put_model(self.model), data0=mjx.make_data(self.model), furniture=self.furniture,
                                   lights=jnp.asarray(np.stack([lights["lightbulb"], lights["led"]]), jnp.float32),
                                   layout=self.layout)
         self.step = functools.partial(_STEP, self.params)
@@ -313,6 +312,7 @@ def _place_lights(p: WorldParams, d: mjx.Data, bulb_on, led_on) -> mjx.Data:
     mp = mp.at[L.mocap_led].set(jnp.where(led_on, p.lights[1], hidden))
     return d.replace(mocap_pos=mp)
 
+
 # ---------------------------------------------------------------------- step
 def _step_one(p: WorldParams, state: EnvState, action: jax.Array) -> EnvState:
     L = p.layout
@@ -337,6 +337,7 @@ def _step_one(p: WorldParams, state: EnvState, action: jax.Array) -> EnvState:
     d = _place_lights(p, d, d.qpos[L.switch] > T.SWITCH_ON, led > 0.5)
     return EnvState(data=d, target=target, grip=grip, led=led, latched=latched, t=state.t + 1)
 
+
 # ---------------------------------------------------------------------- reading the state
 def _finite_one(state: EnvState) -> jax.Array:
     """False where the simulation diverged (a non-finite position or velocity)."""
@@ -347,10 +348,11 @@ def _scene_one(L: S.Layout, state: EnvState) -> SceneState:
     d = state.data
     q = d.qpos
     gq = q[_gripper_q(L)]
+    bb = np.array(L.block_body)
     return SceneState(
         drawer=q[L.drawer], slider=q[L.slider], button=q[L.button], switch=q[L.switch],
         lights=jnp.stack([(q[L.switch] > T.SWITCH_ON).astype(jnp.float32), state.led]),
-        block_pos=d.xpos[np.array(L.block_body)], block_mat=d.xmat[np.array(L.block_body)].reshape(3, 3, 3),
+        block_pos=d.xpos[bb], block_mat=d.xmat[bb].reshape(3, 3, 3),
         tcp=gq[:3], tcp_mat=d.xmat[L.gripper_body].reshape(3, 3),
         angles=jnp.stack([gq[5], gq[4], gq[3]]), fingers=q[_finger_q(L)], grip=state.grip, target=state.target,
     )
