@@ -57,6 +57,11 @@ case ${1:-} in
         --pack "$runs/${name}_s${s}_ckpt" --image-size "${IMAGE_SIZE:-64}" ${WEIGHTS:+--weights "$WEIGHTS"} "train.seed=$s" "$@" > "$d.log" 2>&1 &
       echo $! > "$d.pid"
       echo "started $d (pid $(cat "$d.pid"))"
+    done
+    # A call that ends before a run has left the call's process group (setsid) takes the run with it.
+    for s in $seeds; do
+      pid=$(cat "$runs/${name}_s$s.pid") t=0
+      until [ "$(ps -o sid= -p "$pid" | tr -d ' ')" = "$pid" ] || [ $t -ge 100 ]; do sleep 0.1; t=$((t + 1)); done
     done ;;
   poll)
     end=$(( $(date +%s) + $2 )) alive=0
