@@ -94,6 +94,10 @@ class AugmentSpec:
             raise ValueError(f"pads {self.pads} must be >= 0")
 
 
+# Colour jitter's draws: brightness delta, contrast and saturation factors, hue rotation (turns).
+JITTER_RANGES = ((-0.1, 0.1), (0.9, 1.1), (0.9, 1.1), (-0.05, 0.05))
+
+
 @dataclass
 class AugmentDraw:
     """Every random number one batch's augmentation uses, drawn up front (so threads stay deterministic)."""
@@ -122,8 +126,7 @@ def draw(rng: np.random.Generator, spec: AugmentSpec, batch: int, length: int) -
         x1 = rng.uniform(0.0, 1.0, shape) * (1.0 - w)
         boxes = np.stack([y1, x1, y1 + h, x1 + w], axis=-1).astype(np.float32)
     if spec.enabled and spec.color_jitter:
-        jitter = np.stack([rng.uniform(-0.1, 0.1, shape), rng.uniform(0.9, 1.1, shape),
-                           rng.uniform(0.9, 1.1, shape), rng.uniform(-0.05, 0.05, shape)], axis=-1)
+        jitter = np.stack([rng.uniform(lo, hi, shape) for lo, hi in JITTER_RANGES], axis=-1)
     d = AugmentDraw(offsets, boxes, jitter)
     if per != length:  # per window: broadcast over the frames
         d.offsets = np.repeat(d.offsets, length, axis=1)
@@ -160,20 +163,21 @@ _RGB = np.linalg.inv(_YIQ).astype(np.float32)
 _GRAY = np.array([0.299, 0.587, 0.114], np.float32)
 
 
-def jitter_colors(frames: np.ndarray, params: np.ndarray) -> np.ndarray:
-    """(N, S, S, 3) uint8 and (N, 4) [brightness, contrast, saturation, hue] -> uint8."""
-    x = frames.astype(np.float32) / 255.0
-    b, c, s = (params[:, i].astype(np.float32)[:, None, None, None] for i in range(3))
+def jitter_colors(frames, params, xp=np):
+    """(N, S, S, 3) uint8 and (N, 4) [brightness, contrast, saturation, hue] -> uint8. `xp` is numpy (the
+    loader) or jax.numpy (the resident path, inside jit): the same maths for both."""
+    x = frames.astype(xp.float32) / 255.0
+    b, c, s = (params[:, i].astype(xp.float32)[:, None, None, None] for i in range(3))
     x = x + b
     mean = x.mean(axis=(1, 2), keepdims=True)
     x = (x - mean) * c + mean
-    gray = (x @ _GRAY)[..., None]
+    gray = (x @ xp.asarray(_GRAY))[..., None]
     x = gray + (x - gray) * s
-    theta = 2.0 * np.pi * params[:, 3].astype(np.float32)
-    cos, sin = np.cos(theta), np.sin(theta)
-    rot = np.zeros((len(params), 3, 3), np.float32)
-    rot[:, 0, 0] = 1.0
-    rot[:, 1, 1], rot[:, 1, 2], rot[:, 2, 1], rot[:, 2, 2] = cos, -sin, sin, cos
-    m = _RGB[None] @ rot @ _YIQ[None]  # (N, 3, 3) acting on column vectors
-    x = np.einsum("nhwc,ndc->nhwd", x, m)
-    return np.clip(np.rint(x * 255.0), 0, 255).astype(np.uint8)
+    theta = 2.0 * np.pi * params[:, 3].astype(xp.float32)
+    cos, sin = xp.cos(theta), xp.sin(theta)
+    one, zero = xp.ones_like(cos), xp.zeros_like(cos)
+    rot = xp.stack([xp.stack([one, zero, zero], -1), xp.stack([zero, cos, -sin], -1),
+                    xp.stack([zero, sin, cos], -1)], -2)  # (N, 3, 3): rows of the rotation in YIQ's I-Q plane
+    m = xp.asarray(_RGB)[None] @ rot @ xp.asarray(_YIQ)[None]  # (N, 3, 3) acting on column vectors
+    x = xp.einsum("nhwc,ndc->nhwd", x, m)
+    return xp.clip(xp.rint(x * 255.0), 0, 255).astype(xp.uint8)

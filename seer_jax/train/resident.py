@@ -21,11 +21,12 @@ function of (arrays, batch index): it samples the windows, gathers frames, state
 loader's padding rule (frames past the end repeat the last one, masked; chunks past the end hold zero arm
 values and the last gripper target, masked), applies the random shift (edge padding, an S x S crop at
 offsets drawn from {1, ..., 2 pad}, per frame or per window: the same maths and range as
-`data_pipelines.augment`, whose range never shifts by -pad; a change of it belongs there and here at once)
-and picks each window's instruction with the loader's rule. With G > 1 a batch of B windows is B / G clips:
-the G + L - 1 frames of each clip are gathered and shifted once (`clip_frames`, offsets per clip frame, so a
-frame shared by windows has the same pixels in each), the per-window keys as for separate windows. `fuse`
-puts that function and the train step into one jitted call. The source itself iterates per-host batches in
+`data_pipelines.augment`, whose range never shifts by -pad; a change of it belongs there and here at once),
+then the colour jitter (`data.color_jitter`: `augment.jitter_colors` on the shifted frames with the loader's
+ranges, per frame or per window and view), and picks each window's instruction with the loader's rule. With
+G > 1 a batch of B windows is B / G clips: the G + L - 1 frames of each clip are gathered and shifted once
+(`clip_frames`, offsets per clip frame, so a frame shared by windows has the same pixels in each), the
+per-window keys as for separate windows. `fuse` puts that function and the train step into one jitted call. The source itself iterates per-host batches in
 the loader's schema (numpy, instruction strings, `episode_step`), gathered by the same function on the CPU:
 what `GlobalBatches` takes, for validation and for a set in host memory. `save` / `load` keep a decoded set
 as one .npz, for machines without TensorFlow.
@@ -42,8 +43,8 @@ gives the same batches; the loader's iterator state cannot be resumed here, nor 
 Selection (`DataConfig.resident`): "off" uses the TFDS loader; "on" requires the resident set (a clear
 error when the config or the memory does not allow it); "auto" uses it when the config allows it and the
 decoded set fits `DEVICE_SHARE` of a device's memory (else `HOST_SHARE` of the host's available memory),
-and falls back to the loader, saying why, otherwise. Not resident: frozen-feature mode, resized crops and
-colour jitter (not applied inside jit).
+and falls back to the loader, saying why, otherwise. Not resident: frozen-feature mode and resized crops
+(not applied inside jit).
 """
 
 from __future__ import annotations
@@ -56,6 +57,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from data_pipelines import augment as aug
 from seer_contract.batch import CLIP_FRAMES, FRAMES
 
 STATE_FORMAT = "seer-jax/resident-state/1"
@@ -78,9 +80,8 @@ def config_blocker(cfg) -> str | None:
         return "--data synthetic is generated in memory already"
     if d.features_dir:
         return "frozen-feature mode (data.features_dir) reads stored MAE features, the resident set holds pixels"
-    if d.crop_scale or d.color_jitter:
-        return (f"data.crop_scale={d.crop_scale} / data.color_jitter={d.color_jitter} are not applied inside jit "
-                f"(set them to 0 / false)")
+    if d.crop_scale:
+        return f"data.crop_scale={d.crop_scale} (resized crops) is not applied inside jit (set it to 0)"
     return None
 
 
@@ -429,7 +430,12 @@ class ResidentSource:
                 where = jax.local_devices()[0]
             self._host_arrays = jax.device_put(self.device_arrays(), where)
             spec = _batch_spec(self, 1)
-            self._host_fn = jax.jit(lambda a, i: gather(a, *draw(spec, i), spec))
+
+            def host_fn(a, i):
+                clip, offsets, lang_u, jitter = draw(spec, i)
+                return gather(a, clip, offsets, lang_u, spec, jitter)
+
+            self._host_fn = jax.jit(host_fn)
         batch = jax.device_get(self._host_fn(self._host_arrays, self.advance()))
         batch["instruction"] = np.asarray(self.instructions, dtype=str)[batch.pop("instruction_id")]
         return batch
@@ -528,6 +534,7 @@ class BatchSpec:
     pads: tuple[int, int]
     per_frame: bool
     augment: bool
+    color_jitter: bool
     seed: int
     process_index: int
     clip_ranges: tuple[tuple[int, int], ...]  # per data set, its rows of `clips`
@@ -536,8 +543,10 @@ class BatchSpec:
 
 
 def draw(spec: BatchSpec, batch_index):
-    """(clips (C,) int32, offsets (C, G + L - 1, 2, 2) int32, lang_u (B,) float32) of batch `batch_index`, C =
-    B / G clips (G = 1: windows): data[0] = batch index, data[1:] = (epoch, offset in it) of its first clip."""
+    """(clips (C,) int32, offsets (C, G + L - 1, 2, 2) int32, lang_u (B,) float32, jitter (C, G + L - 1, 2, 4)
+    float32 or None) of batch `batch_index`, C = B / G clips (G = 1: windows): data[0] = batch index, data[1:] =
+    (epoch, offset in it) of its first clip. jitter: `augment.jitter_colors`' parameters per clip frame and view,
+    drawn from `augment.JITTER_RANGES` (None without colour jitter)."""
     B, G = spec.batch, spec.windows_per_clip
     C, F = B // G, G + spec.length - 1
     key = jax.random.fold_in(jax.random.fold_in(jax.random.key(spec.seed), spec.process_index), batch_index[0])
@@ -559,7 +568,12 @@ def draw(spec: BatchSpec, batch_index):
         else:
             views.append(jnp.full((C, per, 2), pad, jnp.int32))
     offsets = jnp.broadcast_to(jnp.stack(views, axis=2), (C, F, 2, 2))
-    return clip, offsets, jax.random.uniform(k_lang, (B,))
+    jitter = None
+    if spec.augment and spec.color_jitter:  # a stream beside the five split keys: the other draws stay the same
+        lo, hi = (jnp.asarray([r[i] for r in aug.JITTER_RANGES], jnp.float32) for i in (0, 1))
+        u = jax.random.uniform(jax.random.fold_in(key, 5), (C, per, 2, len(aug.JITTER_RANGES)))
+        jitter = jnp.broadcast_to(lo + (hi - lo) * u, (C, F, 2, len(aug.JITTER_RANGES)))
+    return clip, offsets, jax.random.uniform(k_lang, (B,)), jitter
 
 
 def shift_crop(frames, offsets, pads: tuple[int, int]):
@@ -578,10 +592,11 @@ def shift_crop(frames, offsets, pads: tuple[int, int]):
     return jnp.stack(out, axis=2)
 
 
-def gather(arrays: dict, clip, offsets, lang_u, spec: BatchSpec) -> dict:
+def gather(arrays: dict, clip, offsets, lang_u, spec: BatchSpec, jitter=None) -> dict:
     """The per-host batch (B, ...) of the windows of clips `clip` with the loader's window, padding and
     language rules; `instruction_id` indexes the set's instructions, `episode_step` is the window's start.
-    Frames: "frames" (B, L, ...) at G = 1, else "clip_frames" (B / G, G + L - 1, ...), shifted at `offsets`."""
+    Frames: "frames" (B, L, ...) at G = 1, else "clip_frames" (B / G, G + L - 1, ...), shifted at `offsets`,
+    then colour-jittered with `jitter` (B / G, G + L - 1, 2, 4) unless it is None."""
     L, kp, A, G = spec.length, spec.supervised, spec.chunk, spec.windows_per_clip
     win = (arrays["clips"][clip][:, None] + jnp.arange(G)).reshape(-1)
     ep, start = arrays["windows"][win, 0], arrays["windows"][win, 1]
@@ -597,6 +612,10 @@ def gather(arrays: dict, clip, offsets, lang_u, spec: BatchSpec) -> dict:
     frames = arrays["frames"][c_first + jnp.minimum(c_start + jnp.arange(G + L - 1), c_T - 1)]
     if spec.augment and any(spec.pads):
         frames = shift_crop(frames, offsets, spec.pads)
+    if jitter is not None:
+        S = frames.shape[-2]
+        frames = aug.jitter_colors(frames.reshape(-1, S, S, 3), jitter.reshape(-1, jitter.shape[-1]),
+                                   xp=jnp).reshape(frames.shape)
     n = arrays["num_options"][win]
     pick = jnp.clip(jnp.floor(lang_u * n).astype(jnp.int32), 0, jnp.maximum(n - 1, 0))
     inst = jnp.where(n > 0, jnp.take_along_axis(arrays["options"][win], pick[:, None], axis=1)[:, 0], 0)
@@ -606,10 +625,10 @@ def gather(arrays: dict, clip, offsets, lang_u, spec: BatchSpec) -> dict:
 
 def step_batch(arrays: dict, batch_index, spec: BatchSpec, windows=None) -> dict:
     """The train step's (accum, micro, ...) batch of `batch_index` ([index, epoch, offset] int32): the keys of
-    `GlobalBatches`, instruction tokens from `arrays["tokens"]`. `windows` = (clip rows, offsets, lang_u)
+    `GlobalBatches`, instruction tokens from `arrays["tokens"]`. `windows` = (clip rows, offsets, lang_u, jitter)
     replaces the draw."""
-    clip, offsets, lang_u = draw(spec, batch_index) if windows is None else windows
-    b = gather(arrays, clip, offsets, lang_u, spec)
+    clip, offsets, lang_u, jitter = draw(spec, batch_index) if windows is None else windows
+    b = gather(arrays, clip, offsets, lang_u, spec, jitter)
     b["text_tokens"] = arrays["tokens"][b.pop("instruction_id")]
     del b["episode_step"]
     return {k: v.reshape(spec.accum, v.shape[0] // spec.accum, *v.shape[1:]) for k, v in b.items()}
@@ -621,7 +640,7 @@ def _batch_spec(source, accum: int) -> BatchSpec:
         0, 2**32, 2, dtype=np.uint64))
     return BatchSpec(source.batch_size, accum, source.windows_per_clip, source.window.length,
                      source.window.supervised, source.window.chunk, source.size, tuple(a.pads),
-                     a.shift_mode == "per_frame", source.augment, source.seed, source.process_index,
+                     a.shift_mode == "per_frame", source.augment, a.color_jitter, source.seed, source.process_index,
                      tuple(source.clip_ranges),
                      tuple(float(p) for p in source.probs), words)
 
@@ -653,10 +672,10 @@ class ResidentBatches:
     def __next__(self) -> dict:
         return self._make(self.arrays, self.source.advance())
 
-    def windows_batch(self, rows, offsets=None, lang_u=None) -> dict:
+    def windows_batch(self, rows, offsets=None, lang_u=None, jitter=None) -> dict:
         """The step batch of the given rows of `clips` (B / G of them; at G = 1 the window rows), (B / G, G + L - 1,
-        2, 2) shift offsets (default: the centre, no shift) and (B,) instruction draws in [0, 1) (default 0):
-        tests and inspection."""
+        2, 2) shift offsets (default: the centre, no shift), (B,) instruction draws in [0, 1) (default 0) and
+        (B / G, G + L - 1, 2, 4) colour-jitter parameters (default: none): tests and inspection."""
         s = self.spec
         rows = np.asarray(rows, np.int32)
         if offsets is None:
@@ -665,7 +684,8 @@ class ResidentBatches:
         lang_u = (np.zeros(len(rows) * s.windows_per_clip, np.float32) if lang_u is None
                   else np.asarray(lang_u, np.float32))
         fn = jax.jit(lambda a, w: step_batch(a, None, s, w), out_shardings=self._shardings)
-        return fn(self.arrays, (rows, np.asarray(offsets, np.int32), lang_u))
+        jitter = None if jitter is None else np.asarray(jitter, np.float32)
+        return fn(self.arrays, (rows, np.asarray(offsets, np.int32), lang_u, jitter))
 
     def fuse(self, train_step, state_shardings):
         """(step(state, inputs) -> (state, metrics), inputs iterator): one jitted call gathers the batch and

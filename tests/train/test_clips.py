@@ -86,7 +86,7 @@ def test_shared_frames_get_the_same_shift(rlds_dir):  # noqa: F811
     csrc, clips = _batches(override(cfg, [f"data.windows_per_clip={G}"]), True)
     _, windows = _batches(cfg, True)
     L = cfg.data.window
-    rows, offsets, _ = (np.asarray(x) for x in res.draw(clips.spec, csrc.advance()))
+    rows, offsets = (np.asarray(x) for x in res.draw(clips.spec, csrc.advance())[:2])
     assert offsets.shape == (2, G + L - 1, 2, 2) and np.ptp(offsets, axis=1).any()  # shifts differ by frame
     got = clip_windows(_micro(clips.windows_batch(rows, offsets))[CLIP_FRAMES], G, 0, L)
     want = _micro(windows.windows_batch(_windows_of(csrc, rows), clip_windows(offsets, G, 0, L)))["frames"]

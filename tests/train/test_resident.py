@@ -168,6 +168,40 @@ def test_shift_in_jit_is_the_augment_maths(rlds_dir, mode):
     assert (np.asarray(off) == np.asarray(spec.pads)[None, None, :, None]).all()  # no augmentation: centre crops
 
 
+@pytest.mark.parametrize("mode", ["per_frame", "per_window"])
+def test_colour_jitter_in_jit_is_the_augment_maths(rlds_dir, mode):
+    cfg = _config(rlds_dir, f"data.shift_mode={mode}", "data.rgb_pad=3", "data.gripper_pad=2", "data.color_jitter=true")
+    src = _resident(cfg, 8)
+    batches = res.ResidentBatches(src, cfg, _mesh(cfg), tokenize)
+    spec, L = batches.spec, cfg.data.window
+    rows = np.array([0, 5, STEPS - 1, STEPS + 3, 2 * STEPS - 2, 3 * STEPS, 3 * STEPS + 9, 4 * STEPS - 1])
+    rng = np.random.default_rng(1)
+    offsets = np.stack([rng.integers(0, 2 * p + 1, (8, L, 2)) for p in spec.pads], axis=2).astype(np.int32)
+    jitter = aug.draw(rng, aug.AugmentSpec(spec.pads, mode, color_jitter=True), 8, L).jitter.astype(np.float32)
+    plain = jax.device_get(batches.windows_batch(rows, offsets))["frames"][0]
+    got = jax.device_get(batches.windows_batch(rows, offsets, jitter=jitter))["frames"][0]
+    S = plain.shape[-2]
+    want = aug.jitter_colors(plain.reshape(-1, S, S, 3), jitter.reshape(-1, 4)).reshape(plain.shape)
+    assert np.abs(got.astype(int) - want.astype(int)).max() <= 1  # float rounding at a .5 boundary at most
+    assert (got != want).mean() < 1e-3 and (got != plain).mean() > 0.5
+    # drawn in jit: the loader's ranges, per frame or constant over the window, a draw per view
+    drawn = np.concatenate([np.asarray(res.draw(spec, src.advance())[3]) for _ in range(20)])
+    assert drawn.shape[1:] == (L, 2, 4)
+    for k, (lo, hi) in enumerate(aug.JITTER_RANGES):
+        x = drawn[..., k]
+        assert lo <= x.min() and x.max() <= hi and x.max() - x.min() > 0.8 * (hi - lo)
+    assert (np.ptp(drawn, axis=1) == 0).all() == (mode == "per_window")
+    assert not np.allclose(drawn[:, :, 0], drawn[:, :, 1])
+    # off, or without augmentation (validation): no jitter drawn, and the other draws are unchanged by the option
+    plain_spec = _resident(_config(rlds_dir, f"data.shift_mode={mode}", "data.rgb_pad=3", "data.gripper_pad=2"),
+                           8).spec(cfg)
+    i = np.array([3, 0, 3], np.int32)
+    assert res.draw(plain_spec, i)[3] is None
+    assert res.draw(_resident(cfg, 8, augment=False).spec(cfg), i)[3] is None
+    for a, b in zip(res.draw(plain_spec, i)[:3], res.draw(spec, i)[:3]):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
 @pytest.mark.parametrize("n", [1, 2, 7, 64, 1000])
 def test_epochs_visit_every_window_once(n):
     words = (12345, 678)
@@ -203,7 +237,8 @@ def test_selection_and_budget(rlds_dir):
     auto = override(cfg, ["data.resident=auto"])
     assert res.resident_source(auto, "train", 8, 0, 1, 0, budget=tiny) is None
     assert res.resident_source(override(cfg, ["data.resident=off"]), "train", 8, 0, 1, 0) is None
-    assert res.resident_source(override(auto, ["data.color_jitter=true"]), "train", 8, 0, 1, 0) is None
+    assert res.resident_source(override(auto, ["data.crop_scale=0.5"]), "train", 8, 0, 1, 0) is None
+    assert res.resident_source(override(auto, ["data.color_jitter=true"]), "train", 8, 0, 1, 0) is not None
     with pytest.raises(ValueError, match="not one of"):
         res.resident_source(override(cfg, ["data.resident=yes"]), "train", 8, 0, 1, 0)
     src = res.resident_source(auto, "train[:50%]", 8, 0, 1, 0)
