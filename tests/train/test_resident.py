@@ -139,15 +139,22 @@ def test_batch_schema_matches_global_batches(rlds_dir):
     assert {k: (v.dtype, v.shape) for k, v in via_host.items()} == {k: (v.dtype, v.shape) for k, v in ours.items()}
 
 
-@pytest.mark.parametrize("mode", ["per_frame", "per_window"])
-def test_shift_in_jit_is_the_augment_maths(rlds_dir, mode):
-    cfg = _config(rlds_dir, f"data.shift_mode={mode}", "data.rgb_pad=3", "data.gripper_pad=2")
+def _shifted(rlds_dir, mode, seed, *overrides):
+    """(config, source, batches, spec, window length, 8 window rows across episodes and their ends, random
+    shift offsets for them, the generator that drew them) of a resident set with pads 3 / 2."""
+    cfg = _config(rlds_dir, f"data.shift_mode={mode}", "data.rgb_pad=3", "data.gripper_pad=2", *overrides)
     src = _resident(cfg, 8)
     batches = res.ResidentBatches(src, cfg, _mesh(cfg), tokenize)
     spec, L = batches.spec, cfg.data.window
     rows = np.array([0, 5, STEPS - 1, STEPS + 3, 2 * STEPS - 2, 3 * STEPS, 3 * STEPS + 9, 4 * STEPS - 1])
-    rng = np.random.default_rng(0)
+    rng = np.random.default_rng(seed)
     offsets = np.stack([rng.integers(0, 2 * p + 1, (8, L, 2)) for p in spec.pads], axis=2).astype(np.int32)
+    return cfg, src, batches, spec, L, rows, offsets, rng
+
+
+@pytest.mark.parametrize("mode", ["per_frame", "per_window"])
+def test_shift_in_jit_is_the_augment_maths(rlds_dir, mode):
+    cfg, src, batches, spec, L, rows, offsets, _ = _shifted(rlds_dir, mode, 0)
     got = jax.device_get(batches.windows_batch(rows, offsets))["frames"][0]
     a = src.arrays
     for b, r in enumerate(rows):
@@ -170,13 +177,7 @@ def test_shift_in_jit_is_the_augment_maths(rlds_dir, mode):
 
 @pytest.mark.parametrize("mode", ["per_frame", "per_window"])
 def test_colour_jitter_in_jit_is_the_augment_maths(rlds_dir, mode):
-    cfg = _config(rlds_dir, f"data.shift_mode={mode}", "data.rgb_pad=3", "data.gripper_pad=2", "data.color_jitter=true")
-    src = _resident(cfg, 8)
-    batches = res.ResidentBatches(src, cfg, _mesh(cfg), tokenize)
-    spec, L = batches.spec, cfg.data.window
-    rows = np.array([0, 5, STEPS - 1, STEPS + 3, 2 * STEPS - 2, 3 * STEPS, 3 * STEPS + 9, 4 * STEPS - 1])
-    rng = np.random.default_rng(1)
-    offsets = np.stack([rng.integers(0, 2 * p + 1, (8, L, 2)) for p in spec.pads], axis=2).astype(np.int32)
+    cfg, src, batches, spec, L, rows, offsets, rng = _shifted(rlds_dir, mode, 1, "data.color_jitter=true")
     jitter = aug.draw(rng, aug.AugmentSpec(spec.pads, mode, color_jitter=True), 8, L).jitter.astype(np.float32)
     plain = jax.device_get(batches.windows_batch(rows, offsets))["frames"][0]
     got = jax.device_get(batches.windows_batch(rows, offsets, jitter=jitter))["frames"][0]
