@@ -42,7 +42,10 @@ def main() -> int:
     p.add_argument("--checkpoint", required=True)
     p.add_argument("--json", required=True)
     args, rest = p.parse_known_args()
-    names = [swapped(args.layout, args.colours), swapped(args.colours, args.layout)]
+    try:
+        names = [swapped(args.layout, args.colours), swapped(args.colours, args.layout)]
+    except ValueError as e:
+        raise SystemExit(f"playtable_colour_swap: {e}") from None
     defaults = {"--chains": "32", "--num-envs": "32", "--max-steps": "180", "--tasks": TASKS}
     extra = [x for k, v in defaults.items() if k not in rest for x in (k, v)]
     return cli.main(["eval", "sim", "--checkpoint", args.checkpoint, "--variants", ",".join(names),
