@@ -5,8 +5,9 @@
 # Here (TensorFlow, after `seer-jax data build-sim`):
 #   bash experiments/gpu/playtable_resident.sh prepare BUILDER_DIR [BUILDER_DIR ...]
 #     decodes 'train[:95%]' and 'train[95%:]' of the builders together (`resident_throughput.py
-#     --save-decoded`, preset small at 64 px), adds CLIP's BPE file, and splits the lot into parts under the
-#     ignored folders .set1/ .set2/ ..., each small enough to travel with the checkout in one call.
+#     --save-decoded`, preset small at 64 px), adds CLIP's BPE file, compresses the lot with xz (about 1.5x
+#     fewer parts than the arrays deflated) and splits it into parts under the ignored folders .set1/ .set2/ ...,
+#     each small enough to travel with the checkout in one call.
 #     IMAGE_SIZE=96 decodes at another size (default 64); give `launch` the same.
 # There, one call per part, back to back (files outside the checkout survive only while the machine is warm):
 #   bash experiments/gpu/playtable_resident.sh stash I
@@ -36,18 +37,20 @@ case ${1:-} in
       set -- $pair
       python experiments/gpu/resident_throughput.py --data "${datasets%%,*}" --split "$1" --modes none \
         --image-size "${IMAGE_SIZE:-64}" \
-        --save-decoded "$tmp/$2.npz" "data.datasets=$datasets"
+        --save-decoded "$tmp/$2.npz" --save-uncompressed "data.datasets=$datasets"
     done
     cp "$(python -c "from seer_jax.model.tokenizer import find_vocab; print(find_vocab())")" "$tmp/"
-    tar cf "$tmp/set.tar" -C "$tmp" train.npz val.npz bpe_simple_vocab_16e6.txt.gz
-    bash experiments/gpu/carry_parts.sh "$tmp/set.tar" .set
+    tar cf - -C "$tmp" train.npz val.npz bpe_simple_vocab_16e6.txt.gz | xz -T0 -6 > "$tmp/set.tar.xz"
+    bash experiments/gpu/carry_parts.sh "$tmp/set.tar.xz" .set
     rm -rf "$tmp" ;;
   stash)
     mkdir -p "$stage" && cp ".set$2"/part_* "$stage/" && ls -l "$stage" ;;
   launch)
     name=$2 seeds=$3; shift 3
     mkdir -p "$set" "$runs"
-    [ -f "$set/train.npz" ] || { cat "$stage"/part_* | tar xf - -C "$set"; }
+    # `prepare` writes an xz stream; a plain tar (sets of deflated arrays, as it wrote before) unpacks too.
+    unpack=cat; [ "$(head -c 5 "$(ls "$stage"/part_* | head -1)" | od -An -tx1 | tr -d ' ')" = fd377a585a ] && unpack="xz -dc -T0"
+    [ -f "$set/train.npz" ] || { cat "$stage"/part_* | $unpack | tar xf - -C "$set"; }
     n=${SLOTS:-$(echo $seeds | wc -w)}
     for s in $seeds; do
       d="$runs/${name}_s$s"

@@ -114,6 +114,8 @@ def main(argv=None) -> int:
     p.add_argument("--data", help="a TFDS builder directory (e.g. from `seer-jax data build-sim`)")
     p.add_argument("--decoded", help="an .npz from --save-decoded: the resident modes read it (no TensorFlow)")
     p.add_argument("--save-decoded", help="write the decoded resident set of --data here")
+    p.add_argument("--save-uncompressed", action="store_true",
+                   help="--save-decoded without deflate, for an xz pass over the file (playtable_resident.sh prepare)")
     p.add_argument("--split", default="train", help="the split --save-decoded decodes (e.g. 'train[:95%%]')")
     p.add_argument("--preset", default="small")
     p.add_argument("--batch-size", type=int, default=32)
@@ -148,7 +150,7 @@ def main(argv=None) -> int:
         t0 = time.perf_counter()
         src = open_resident(override(cfg, ["data.resident=on"]), args.split, args.batch_size, 0, 1, cfg.data.seed)
         print(f"decoded {len(src.arrays['frames'])} frames in {time.perf_counter() - t0:.1f} s; wrote "
-              f"{src.save(args.save_decoded)}", flush=True)
+              f"{src.save(args.save_decoded, compress=not args.save_uncompressed)}", flush=True)
     runs = []
     for r in range(args.repeats if modes else 0):
         for mode in modes:

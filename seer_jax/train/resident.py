@@ -322,14 +322,16 @@ class ResidentSource:
     SAVED = ("datasets", "dataset_keys", "probs", "counts", "window_ranges", "instructions", "size",
              "gripper_width", "language", "process_index", "process_count")
 
-    def save(self, path: str) -> str:
-        """The decoded set as one .npz (for machines without TensorFlow: `load` reads it back)."""
+    def save(self, path: str, compress: bool = True) -> str:
+        """The decoded set as one .npz (for machines without TensorFlow: `load` reads it back). `compress`
+        deflates each array; without it, a stronger compressor over the whole file does better (xz)."""
         meta = {k: getattr(self, k) for k in self.SAVED}
         meta.update(datasets=[e.to_json() for e in self.datasets], probs=[float(p) for p in self.probs],
                     window=vars(self.window).copy(),
                     normalization=self.loader.normalization)
-        np.savez_compressed(path, **self.arrays, episode_positions=self.episode_positions, episode_dataset=self.episode_dataset,
-                 meta=np.asarray(json.dumps(meta)))
+        write = np.savez_compressed if compress else np.savez
+        write(path, **self.arrays, episode_positions=self.episode_positions, episode_dataset=self.episode_dataset,
+              meta=np.asarray(json.dumps(meta)))
         return path
 
     @classmethod

@@ -281,6 +281,21 @@ def test_mixture_draws_by_the_loaders_probabilities(rlds_dir):
     assert rows.max() < 2 * EPISODES * STEPS
 
 
+@pytest.mark.parametrize("compress", [True, False])
+def test_saved_set_loads_back_the_same_batches(rlds_dir, tmp_path, compress):
+    cfg = _config(rlds_dir)
+    src = _resident(cfg, 8)
+    path = src.save(str(tmp_path / "set.npz"), compress=compress)
+    back = res.ResidentSource.load(path, loader_spec(cfg), 8, cfg.data.seed)
+    assert sorted(back.arrays) == sorted(src.arrays)
+    for k, a in src.arrays.items():
+        np.testing.assert_array_equal(back.arrays[k], a, err_msg=k)
+    for _ in range(3):
+        mine, theirs = next(src), next(back)
+        for k in mine:
+            np.testing.assert_array_equal(np.asarray(theirs[k]), np.asarray(mine[k]), err_msg=k)
+
+
 def test_saved_mixture_reweighed_at_load(rlds_dir, tmp_path):
     cfg = _config(rlds_dir)
     cfg = replace(cfg, data=replace(cfg.data, datasets=(rlds_dir, rlds_dir), weights=(1.0, 3.0)))
