@@ -49,8 +49,11 @@ case ${1:-} in
     name=$2 seeds=$3; shift 3
     mkdir -p "$set" "$runs"
     # `prepare` writes an xz stream; a plain tar (sets of deflated arrays, as it wrote before) unpacks too.
-    unpack=cat; [ "$(head -c 5 "$(ls "$stage"/part_* | head -1)" | od -An -tx1 | tr -d ' ')" = fd377a585a ] && unpack="xz -dc -T0"
-    [ -f "$set/train.npz" ] || { cat "$stage"/part_* | $unpack | tar xf - -C "$set"; }
+    unpack=cat
+    if [ "$(head -c 5 "$(ls "$stage"/part_* | head -1)" | od -An -tx1 | tr -d ' ')" = fd377a585a ]; then
+      unpack="xz -dc -T0"; command -v xz > /dev/null || unpack="python3 -c 'import lzma, shutil, sys; shutil.copyfileobj(lzma.open(sys.stdin.buffer), sys.stdout.buffer, 1 << 24)'"
+    fi
+    [ -f "$set/train.npz" ] || { cat "$stage"/part_* | eval "$unpack" | tar xf - -C "$set"; }
     n=${SLOTS:-$(echo $seeds | wc -w)}
     for s in $seeds; do
       d="$runs/${name}_s$s"
