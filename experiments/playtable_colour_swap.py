@@ -21,7 +21,6 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from seer_jax import cli  # noqa: E402
 from seer_jax.envs import scene  # noqa: E402
 
-COLOURS = ("desk_rgb", "cabinet_rgb", "handle_rgb", "floor_rgb")
 TASKS = ("open_drawer,close_drawer,move_slider_left,move_slider_right,turn_on_lightbulb,turn_off_lightbulb,"
          "turn_on_led,turn_off_led")
 
@@ -31,7 +30,7 @@ def swapped(layout: str, colours: str) -> str:
     name = f"{layout}col{colours}"
     paint = scene.get_variant(colours)
     scene.VARIANTS[name] = dataclasses.replace(scene.get_variant(layout), name=name,
-                                               **{c: getattr(paint, c) for c in COLOURS})
+                                               **{c: getattr(paint, c) for c in scene.COLOUR_FIELDS})
     return name
 
 

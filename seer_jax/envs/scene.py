@@ -24,6 +24,7 @@ mocap bodies moved into view when on, so every renderer shows them from `Data` a
 from __future__ import annotations
 
 import dataclasses
+import re
 from dataclasses import dataclass
 
 import mujoco
@@ -102,45 +103,59 @@ RANDOM_BUTTON_ABS_X = (0.34, 0.42)  # on the desk beside the blocks' slots, one 
 RANDOM_SWITCH_ABS_X = (0.36, 0.42)  # the knob travels SWITCH_RANGE toward +x, within the workspace
 RANDOM_Y = (-0.05, 0.07)
 RANDOM_RGB = (0.1, 0.95)
+RANDOM_COLOURING = "c"  # R<seed>c<k>: layout R<seed>'s furniture in its k-th other colouring
+COLOUR_FIELDS = ("desk_rgb", "cabinet_rgb", "handle_rgb", "floor_rgb")
 
 
-def random_variant(seed: int) -> Variant:
+def random_variant(seed: int, colouring: int = 0) -> Variant:
     """Layout `R<seed>`: cabinet and drawer positions, the button's side (the switch takes the other) and
-    both positions, and the desk, cabinet, handle and floor colours, drawn from the RANDOM_* ranges."""
-    if seed < 0:
-        raise ValueError(f"a random layout's seed must be >= 0, got {seed}")
+    both positions, and the desk, cabinet, handle and floor colours, drawn from the RANDOM_* ranges.
+    `colouring` k >= 1 gives `R<seed>c<k>`: the same furniture positions in colours drawn from a stream of
+    their own, so that a data set can hold one layout in several colourings (its colours then tell nothing of
+    where its furniture stands)."""
+    if seed < 0 or colouring < 0:
+        raise ValueError(f"a random layout's seed and colouring must be >= 0, got {seed} and {colouring}")
     rng = np.random.default_rng([0x5EE5, seed])
     u = lambda lo_hi: float(rng.uniform(*lo_hi))
     rgb = lambda: tuple(float(c) for c in rng.uniform(*RANDOM_RGB, size=3))
     side = 1.0 if rng.random() < 0.5 else -1.0
-    return Variant(f"{RANDOM_PREFIX}{seed}", rgb(), rgb(), rgb(), rgb(), cabinet_x=u(RANDOM_CABINET_X),
-                   drawer_dx=u(RANDOM_DRAWER_DX), button_xy=(side * u(RANDOM_BUTTON_ABS_X), u(RANDOM_Y)),
-                   switch_xy=(-side * u(RANDOM_SWITCH_ABS_X), u(RANDOM_Y)))
+    v = Variant(f"{RANDOM_PREFIX}{seed}", rgb(), rgb(), rgb(), rgb(), cabinet_x=u(RANDOM_CABINET_X),
+                drawer_dx=u(RANDOM_DRAWER_DX), button_xy=(side * u(RANDOM_BUTTON_ABS_X), u(RANDOM_Y)),
+                switch_xy=(-side * u(RANDOM_SWITCH_ABS_X), u(RANDOM_Y)))
+    if not colouring:
+        return v
+    paint = np.random.default_rng([0xC010, seed, colouring]).uniform(*RANDOM_RGB, size=(len(COLOUR_FIELDS), 3))
+    return dataclasses.replace(v, name=f"{v.name}{RANDOM_COLOURING}{colouring}",
+                               **{f: tuple(float(c) for c in rgb) for f, rgb in zip(COLOUR_FIELDS, paint)})
+
+
+_RANDOM_NAME = re.compile(rf"{RANDOM_PREFIX}(\d+)(?:{RANDOM_COLOURING}([1-9]\d*))?")
 
 
 def get_variant(name: str) -> Variant:
-    """A named variant (A-D) or a random layout `R<seed>`."""
+    """A named variant (A-D), a random layout `R<seed>` or one of its colourings `R<seed>c<k>` (k >= 1)."""
     if name in VARIANTS:
         return VARIANTS[name]
-    seed = name[len(RANDOM_PREFIX):]
-    if name.startswith(RANDOM_PREFIX) and seed.isdigit():
-        return random_variant(int(seed))
-    raise ValueError(f"unknown playtable variant {name!r}; expected one of {sorted(VARIANTS)} or a random layout "
-                     f"{RANDOM_PREFIX}<seed> (R0, R1, ...)")
+    m = _RANDOM_NAME.fullmatch(name)
+    if m:
+        return random_variant(int(m[1]), int(m[2] or 0))
+    raise ValueError(f"unknown playtable variant {name!r}; expected one of {sorted(VARIANTS)}, a random layout "
+                     f"{RANDOM_PREFIX}<seed> (R0, R1, ...) or one of its colourings {RANDOM_PREFIX}<seed>"
+                     f"{RANDOM_COLOURING}<k> (R0c1, ...)")
 
 
 def expand_variants(spec: str) -> list[str]:
-    """Comma-separated variant names, where `R<a>-R<b>` stands for the random layouts R<a> .. R<b>; each
-    name is checked (`get_variant`)."""
+    """Comma-separated variant names, where `R<a>-R<b>` stands for the random layouts R<a> .. R<b> and
+    `R<a>c<k>-R<b>c<k>` for their k-th colourings; each name is checked (`get_variant`)."""
     names = []
     for part in (p.strip() for p in spec.split(",")):
         lo, dash, hi = part.partition("-")
         if dash:
-            a, b = (x[len(RANDOM_PREFIX):] for x in (lo, hi))
-            if not (lo.startswith(RANDOM_PREFIX) and hi.startswith(RANDOM_PREFIX) and a.isdigit() and b.isdigit()
-                    and int(a) <= int(b)):
-                raise ValueError(f"variant range {part!r} must look like R0-R7")
-            names += [f"{RANDOM_PREFIX}{i}" for i in range(int(a), int(b) + 1)]
+            a, b = _RANDOM_NAME.fullmatch(lo), _RANDOM_NAME.fullmatch(hi)
+            if not (a and b and a[2] == b[2] and int(a[1]) <= int(b[1])):
+                raise ValueError(f"variant range {part!r} must look like R0-R7 or R0c1-R7c1")
+            suffix = f"{RANDOM_COLOURING}{a[2]}" if a[2] else ""
+            names += [f"{RANDOM_PREFIX}{i}{suffix}" for i in range(int(a[1]), int(b[1]) + 1)]
         elif part:
             get_variant(part)
             names.append(part)

@@ -62,6 +62,19 @@ def test_random_layouts_are_seeded_valid_and_cover_the_named_variants():
         assert all(S.RANDOM_Y[0] <= xy[1] <= S.RANDOM_Y[1] for xy in (v.button_xy, v.switch_xy))
 
 
+def test_colourings_keep_a_layouts_furniture_and_draw_new_colours():
+    base, c1, c2 = S.get_variant("R7"), S.get_variant("R7c1"), S.get_variant("R7c2")
+    assert S.random_variant(7) == base and S.random_variant(7, 1) == c1 and c1.name == "R7c1"
+    place = lambda v: (v.cabinet_x, v.drawer_dx, v.button_xy, v.switch_xy)  # noqa: E731
+    paint = lambda v: tuple(getattr(v, f) for f in S.COLOUR_FIELDS)  # noqa: E731
+    assert place(c1) == place(c2) == place(base)
+    assert len({paint(base), paint(c1), paint(c2), paint(S.get_variant("R8c1"))}) == 4
+    for v in (c1, c2):
+        assert all(S.RANDOM_RGB[0] <= x <= S.RANDOM_RGB[1] for rgb in paint(v) for x in rgb)
+    m = S.build_model("R7c1")
+    assert S.Layout.of(m) == S.Layout.of(S.build_model("R7"))
+
+
 def test_a_random_layout_compiles_like_the_named_ones():
     m, ref = S.build_model("R5"), S.build_model("A")
     assert (m.nq, m.nv, m.nu, m.nbody, m.ngeom) == (ref.nq, ref.nv, ref.nu, ref.nbody, ref.ngeom)
@@ -70,8 +83,10 @@ def test_a_random_layout_compiles_like_the_named_ones():
 
 def test_variant_lists_expand_ranges_and_refuse_bad_names():
     assert S.expand_variants("A, B,R2-R4,A") == ["A", "B", "R2", "R3", "R4"]
+    assert S.expand_variants("R2c3-R4c3,R2") == ["R2c3", "R3c3", "R4c3", "R2"]
     for bad, match in (("E", "unknown playtable variant 'E'"), ("R-1", "must look like R0-R7"),
                        ("R4-R2", "must look like R0-R7"), ("Rx", "unknown playtable variant 'Rx'"),
-                       (",", "no variants")):
+                       (",", "no variants"), ("R3c0", "unknown playtable variant 'R3c0'"),
+                       ("R2c1-R4c2", "must look like R0-R7 or R0c1-R7c1"), ("R2c1-R4", "must look like")):
         with pytest.raises(ValueError, match=match):
             S.expand_variants(bad)
