@@ -5,8 +5,8 @@
 # Here (TensorFlow, after `seer-jax data build-sim`):
 #   bash experiments/gpu/playtable_resident.sh prepare BUILDER_DIR [BUILDER_DIR ...]
 #     decodes 'train[:95%]' and 'train[95%:]' of the builders together (`resident_throughput.py
-#     --save-decoded`, preset small at 64 px), adds CLIP's BPE file, compresses the lot with xz (about 1.5x
-#     fewer parts than the arrays deflated) and splits it into parts under the ignored folders .set1/ .set2/ ...,
+#     --save-decoded`, preset small at 64 px), adds CLIP's BPE file, compresses the lot with xz (fewer parts
+#     than the arrays deflated) and splits it into parts under the ignored folders .set1/ .set2/ ...,
 #     each small enough to travel with the checkout in one call.
 #     IMAGE_SIZE=96 decodes at another size (default 64); give `launch` the same.
 # There, one call per part, back to back (files outside the checkout survive only while the machine is warm):

@@ -126,7 +126,7 @@ def random_variant(seed: int, colouring: int = 0) -> Variant:
         return v
     paint = np.random.default_rng([0xC010, seed, colouring]).uniform(*RANDOM_RGB, size=(len(COLOUR_FIELDS), 3))
     return dataclasses.replace(v, name=f"{v.name}{RANDOM_COLOURING}{colouring}",
-                               **{f: tuple(float(c) for c in rgb) for f, rgb in zip(COLOUR_FIELDS, paint)})
+                               **{f: tuple(float(c) for c in row) for f, row in zip(COLOUR_FIELDS, paint)})
 
 
 _RANDOM_NAME = re.compile(rf"{RANDOM_PREFIX}(\d+)(?:{RANDOM_COLOURING}([1-9]\d*))?")
