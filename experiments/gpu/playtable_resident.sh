@@ -51,7 +51,9 @@ case ${1:-} in
     # `prepare` writes an xz stream; a plain tar (sets of deflated arrays, as it wrote before) unpacks too.
     unpack=cat
     if [ "$(head -c 5 "$(ls "$stage"/part_* | head -1)" | od -An -tx1 | tr -d ' ')" = fd377a585a ]; then
-      unpack="xz -dc -T0"; command -v xz > /dev/null || unpack="python3 -c 'import lzma, shutil, sys; shutil.copyfileobj(lzma.open(sys.stdin.buffer), sys.stdout.buffer, 1 << 24)'"
+      unpack="xz -dc -T0"
+      command -v xz > /dev/null ||
+        unpack="python3 -c 'import lzma, shutil, sys; shutil.copyfileobj(lzma.open(sys.stdin.buffer), sys.stdout.buffer)'"
     fi
     [ -f "$set/train.npz" ] || { cat "$stage"/part_* | eval "$unpack" | tar xf - -C "$set"; }
     n=${SLOTS:-$(echo $seeds | wc -w)}

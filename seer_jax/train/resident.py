@@ -26,10 +26,10 @@ then the colour jitter (`data.color_jitter`: `augment.jitter_colors` on the shif
 ranges, per frame or per window and view), and picks each window's instruction with the loader's rule. With
 G > 1 a batch of B windows is B / G clips: the G + L - 1 frames of each clip are gathered and shifted once
 (`clip_frames`, offsets per clip frame, so a frame shared by windows has the same pixels in each), the
-per-window keys as for separate windows. `fuse` puts that function and the train step into one jitted call. The source itself iterates per-host batches in
-the loader's schema (numpy, instruction strings, `episode_step`), gathered by the same function on the CPU:
-what `GlobalBatches` takes, for validation and for a set in host memory. `save` / `load` keep a decoded set
-as one .npz, for machines without TensorFlow.
+per-window keys as for separate windows. `fuse` puts that function and the train step into one jitted call.
+The source itself iterates per-host batches in the loader's schema (numpy, instruction strings,
+`episode_step`), gathered by the same function on the CPU: what `GlobalBatches` takes, for validation and for
+a set in host memory. `save` / `load` keep a decoded set as one .npz, for machines without TensorFlow.
 
 Sampling. One data set: shuffled epochs, as the loader: each epoch visits every clip (every window, at
 G = 1) of this host once, in an order that is a pseudo-random permutation of the clips (a swap-or-not shuffle
