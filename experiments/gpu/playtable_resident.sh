@@ -8,7 +8,8 @@
 #     --save-decoded`, preset small at 64 px), adds CLIP's BPE file, compresses the lot with xz (fewer parts
 #     than the arrays deflated) and splits it into parts under the ignored folders .set1/ .set2/ ...,
 #     each small enough to travel with the checkout in one call.
-#     IMAGE_SIZE=96 decodes at another size (default 64); give `launch` the same.
+#     IMAGE_SIZE=96 decodes at another size (default 64); give `launch` the same. XZ_LEVEL (default 6): xz's
+#     preset (1: faster, more parts).
 # There, one call per part, back to back (files outside the checkout survive only while the machine is warm):
 #   bash experiments/gpu/playtable_resident.sh stash I
 # then
@@ -40,7 +41,7 @@ case ${1:-} in
         --save-decoded "$tmp/$2.npz" --save-uncompressed "data.datasets=$datasets"
     done
     cp "$(python -c "from seer_jax.model.tokenizer import find_vocab; print(find_vocab())")" "$tmp/"
-    tar cf - -C "$tmp" train.npz val.npz bpe_simple_vocab_16e6.txt.gz | xz -T0 -6 > "$tmp/set.tar.xz"
+    tar cf - -C "$tmp" train.npz val.npz bpe_simple_vocab_16e6.txt.gz | xz -T0 "-${XZ_LEVEL:-6}" > "$tmp/set.tar.xz"
     bash experiments/gpu/carry_parts.sh "$tmp/set.tar.xz" .set
     rm -rf "$tmp" ;;
   stash)
