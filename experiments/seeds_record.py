@@ -25,8 +25,9 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from learning_record import KEPT, variant_runs  # noqa: E402
 
 
-def seed_of(run_dir: Path, name: str) -> str:
-    return run_dir.name[len(name) + 2:]
+def seed_of(run_dir: Path, name: str) -> int | str:
+    seed = run_dir.name[len(name) + 2:]
+    return int(seed) if seed.isdigit() else seed
 
 
 def training_entry(run_dir: Path) -> dict:
