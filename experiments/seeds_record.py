@@ -31,8 +31,8 @@ def seed_of(run_dir: Path, name: str) -> int | str:
 
 
 def training_entry(run_dir: Path) -> dict:
-    """What one seed's training run reports: resident_train.json where `resident_train.py` ran, else config and
-    metrics alone."""
+    """What one seed's training run reports: its validation rows and last samples/s from metrics.jsonl, with
+    device, versions, commit and wall time from resident_train.json where `resident_train.py` ran."""
     rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines() if line.strip()]
     entry = {"validation": [r for r in rows if r.get("split") == "val"],
              "samples_per_s_last": [r["samples_per_s"] for r in rows if "samples_per_s" in r][-5:]}

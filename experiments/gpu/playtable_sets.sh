@@ -41,11 +41,15 @@ $late_demos
 $late_chained${extra:+
 $extra}"
 
+order() {
+  while IFS='|' read -r name builder _; do echo "$dir/$name/$builder"; done <<< "$ordered"
+}
+
 run_queue() {  # one builder after another; a builder whose dataset_info.json exists is skipped
   while IFS='|' read -r name builder args; do
     [ -n "$name" ] || continue
     [ -e "$dir/$name/$builder/1.0.0/dataset_info.json" ] && { echo "$name: built"; continue; }
-    [ "$args" = "${args/@far/}" ] || args=${args/@far/$(far_variants)}
+    case $args in *@far*) args=${args/@far/$(far_variants)} ;; esac
     echo "$name: building ($(date -u +%H:%M:%S))"
     nice seer-jax data build-sim --image-size 64 --tasks "$tasks" $args --out "$dir/$name" --overwrite \
       > "$dir/logs/$name.log" 2>&1 || { echo "$name failed: see $dir/logs/$name.log" >&2; return 1; }
@@ -62,10 +66,9 @@ $extra" & a=$!
     run_queue "$chained
 $late_chained" & b=$!
     wait $a && wait $b ;;
-  order)
-    while IFS='|' read -r name builder _; do echo "$dir/$name/$builder"; done <<< "$ordered" ;;
+  order) order ;;
   prepare)
     # shellcheck disable=SC2046
-    bash experiments/gpu/playtable_resident.sh prepare $(bash "$0" order "$set" "$dir") ;;
+    bash experiments/gpu/playtable_resident.sh prepare $(order) ;;
   *) echo "usage: $0 build|prepare|order SET DIR" >&2; exit 2 ;;
 esac
